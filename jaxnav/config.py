@@ -1,0 +1,106 @@
+"""Simulation settings: physical values are traced leaves, sizes are static."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import numpy as np
+
+from jaxnav.errors import JaxnavError
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Settings of one simulation.
+
+    `dt`, `v0`, `d_max`, `robot_radius` and `target_radius` are pytree leaves:
+    they can be arrays, vmapped over and changed without recompiling. `steps` and
+    `save_every` fix array shapes and so are static.
+
+    Attributes:
+        dt: RK4 step, seconds.
+        steps: number of RK4 steps (the horizon is `steps * dt`).
+        v0: initial speed `|v0|` of eq. (2), length / second.
+        d_max: clearance below which the robot turns (Rule 2), length.
+        robot_radius: protective radius `rt`, length.
+        target_radius: target radius `rT`, length.
+        save_every: keep the position every this many steps (0: only start and end).
+    """
+
+    dt: float = 0.1
+    steps: int = dataclasses.field(default=3000, metadata=dict(static=True))
+    v0: float = 3.0
+    d_max: float = 2.0
+    robot_radius: float = 0.25
+    target_radius: float = 1.0
+    save_every: int = dataclasses.field(default=10, metadata=dict(static=True))
+
+    def replace(self, **changes) -> SimConfig:
+        return dataclasses.replace(self, **changes)
+
+    def validate(self) -> None:
+        """Host-side checks; skipped for traced values.
+
+        Raises:
+            JaxnavError: naming the field, for non-finite or non-positive values,
+                zero steps, or a `save_every` that does not divide `steps`.
+        """
+        if not isinstance(self.steps, (int, np.integer)) or self.steps < 1:
+            raise JaxnavError(f"steps: need an integer >= 1, got {self.steps!r}")
+        if not isinstance(self.save_every, (int, np.integer)) or self.save_every < 0:
+            raise JaxnavError(f"save_every: need an integer >= 0, got {self.save_every!r}")
+        if self.save_every and self.steps % self.save_every:
+            raise JaxnavError(f"save_every: {self.save_every} does not divide steps={self.steps}")
+        for name, positive in (
+            ("dt", True),
+            ("v0", True),
+            ("d_max", False),
+            ("robot_radius", False),
+            ("target_radius", True),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, jax.core.Tracer):
+                continue
+            arr = np.asarray(value, dtype=float)
+            if not np.all(np.isfinite(arr)):
+                raise JaxnavError(f"{name}: non-finite value {value!r}")
+            if positive and np.any(arr <= 0):
+                raise JaxnavError(f"{name}: must be positive, got {value!r}")
+            if not positive and np.any(arr < 0):
+                raise JaxnavError(f"{name}: must be >= 0, got {value!r}")
+
+
+def obstacle_free_time(d0, v0, target_radius):
+    """Time to enter the target disk without obstacles, `t* = d0 (d0 - rT) / (|v0| rT)`.
+
+    From `d(t) = d0 / (1 + |v0| t / d0)`, the closed form of eq. (2)-(3) with eps = 0.
+    Works on floats and arrays alike.
+    """
+    return d0 * (d0 - target_radius) / (abs(v0) * target_radius)
+
+
+def horizon_steps(ws, cfg: SimConfig, factor: float = 3.0, multiple: int | None = None) -> int:
+    """Number of steps that covers `factor` times the slowest obstacle-free `t*`.
+
+    Convergence under eq. (2) is hyperbolic, so `t*` grows like `d0^2 / (v0 rT)`;
+    size horizons from it rather than guessing. The result is rounded up to a
+    multiple of `multiple` (default `cfg.save_every`, if set).
+
+    Args:
+        ws: a `Workspace` (concrete arrays).
+        cfg: the `SimConfig` whose `dt`, `v0` and `target_radius` are used.
+        factor: horizon as a multiple of the largest `t*` in the batch; detours
+            around obstacles typically take 1.0 to 2.0 times `t*`.
+        multiple: round the step count up to a multiple of this.
+
+    Returns:
+        The step count, an int >= 1.
+    """
+    d0 = np.linalg.norm(np.asarray(ws.target) - np.asarray(ws.start), axis=-1)
+    t_star = float(np.max(obstacle_free_time(d0, float(cfg.v0), float(cfg.target_radius))))
+    steps = max(1, math.ceil(factor * t_star / float(cfg.dt)))
+    m = multiple if multiple is not None else (cfg.save_every or 1)
+    return int(math.ceil(steps / m) * m)

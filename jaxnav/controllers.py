@@ -1,0 +1,106 @@
+"""Controllers: pure functions from an `Observation` to the turn angle `eps`.
+
+A controller is a frozen dataclass registered as a pytree: its numeric
+parameters are leaves (traced, vmappable, differentiable) and its switches are
+static metadata. Every controller is called the same way, `eps = ctl(obs)`, for
+one robot position; `rollout` batches it. `eps > 0` turns counter-clockwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav.observe import Observation
+
+HALF_PI = math.pi / 2
+
+
+def _static(default):
+    return dataclasses.field(default=default, metadata=dict(static=True))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class TeacherController:
+    """The paper's Rules 1-4, with the turn sign of DESIGN.md section 2.
+
+    The robot turns only while the nearest obstacle is closer than `d_max`
+    (Rule 2) and it heads towards it (`cos(theta - phi) > 0`). It turns away
+    from the obstacle: left when `wrap(theta - phi) >= 0`, right otherwise. The
+    magnitude is `eps_max * cos(theta - phi)`: largest when the obstacle lies
+    straight ahead, zero when it is abeam (Rule 4). With `eps_max = pi/2` the
+    heading then never points towards the nearest obstacle centre.
+
+    Attributes:
+        eps_max: largest turn, radians, in `[0, pi/2]`; 0 disables turning.
+        literal_rule3: apply the paper's Rule 3 as printed ("turn right if
+            theta >= phi", raw angles), which turns towards the obstacle. For
+            demonstrating that error only.
+    """
+
+    eps_max: float = HALF_PI
+    literal_rule3: bool = _static(False)
+
+    def direction(self, obs: Observation) -> jax.Array:
+        """Turn direction label in {-1, 0, +1} (ANN1's target)."""
+        turn = (obs.R < obs.d_max) & (obs.cos_delta > 0)
+        if self.literal_rule3:
+            side = jnp.where(obs.theta >= obs.phi, -1.0, 1.0)
+        else:
+            side = jnp.where(obs.sin_delta >= 0, 1.0, -1.0)
+        return jnp.where(turn, side, 0.0).astype(obs.d.dtype)
+
+    def magnitude(self, obs: Observation) -> jax.Array:
+        """`|eps| / eps_max` in [0, 1] (ANN2's target); 0 where no turn is needed."""
+        turn = (obs.R < obs.d_max) & (obs.cos_delta > 0)
+        return jnp.where(turn, obs.cos_delta, 0.0)
+
+    def __call__(self, obs: Observation) -> jax.Array:
+        return self.direction(obs) * self.magnitude(obs) * self.eps_max
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class APFController:
+    """Khatib's artificial potential field, the classical baseline.
+
+    The force is an attractive pull `k_att * (p - x)` plus, for every obstacle
+    with clearance `R_k < rho0`, a push `eta (1/R_k - 1/rho0) / R_k^2` away from
+    its centre (the negative gradient of `eta/2 (1/R_k - 1/rho0)^2`). Unlike the
+    paper's scheme it sees all obstacles at once. The robot keeps the speed of
+    eq. (2) and steers along the force: `eps` is the angle from the target
+    direction to the force, clipped to `[-eps_max, eps_max]`.
+
+    Attributes:
+        k_att: attractive gain, 1 / second.
+        eta: repulsive gain, length^3 / second.
+        rho0: influence distance of an obstacle, length.
+        eps_max: largest turn, radians.
+    """
+
+    k_att: float = 1.0
+    eta: float = 4.0
+    rho0: float = 2.0
+    eps_max: float = HALF_PI
+
+    def __call__(self, obs: Observation) -> jax.Array:
+        R = jnp.maximum(obs.clearance, 1e-3)  # [K]; keep the push finite at contact
+        push = jnp.where(R < self.rho0, self.eta * (1.0 / R - 1.0 / self.rho0) / R**2, 0.0)
+        force = self.k_att * obs.d * obs.u + jnp.sum(push[:, None] * obs.away, axis=0)
+        # Angle from u to force: atan2(u x f, u . f).
+        c = obs.u[0] * force[0] + obs.u[1] * force[1]
+        s = obs.u[0] * force[1] - obs.u[1] * force[0]
+        return jnp.clip(jnp.arctan2(s, c), -self.eps_max, self.eps_max)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class StraightController:
+    """Never turns (`eps = 0`): the obstacle-free law of Lemma 1."""
+
+    def __call__(self, obs: Observation) -> jax.Array:
+        return jnp.zeros_like(obs.d)

@@ -1,0 +1,154 @@
+"""Monte Carlo evaluation: chunked, sharded over local devices, no trajectories kept."""
+
+from __future__ import annotations
+
+import sys
+import time
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from jaxnav.config import SimConfig
+from jaxnav.errors import JaxnavError
+from jaxnav.integrate import check_inputs, final_episode
+from jaxnav.metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
+from jaxnav.robots import PointMass
+from jaxnav.workspace import Workspace
+
+EPISODE_FIELDS = (
+    "status",
+    "time",
+    "path_length",
+    "min_clearance",
+    "final_distance",
+    "max_abs_eps",
+    "max_lyapunov_rise",
+    "d0",
+    "t_star",
+)
+
+
+@partial(jax.jit, static_argnames=("block",))
+def _final_batch(ws: tuple, controller, cfg: SimConfig, robot, block: int = 64) -> dict:
+    return jax.vmap(lambda w: final_episode(w, controller, cfg, robot, block=block))(ws)
+
+
+def batch_mesh() -> jax.sharding.Mesh:
+    """A one-axis mesh named `batch` over all local devices."""
+    return jax.make_mesh((jax.local_device_count(),), ("batch",), devices=jax.local_devices())
+
+
+def _pad_chunk(host: list, lo: int, hi: int, size: int) -> tuple:
+    """Rows lo:hi of every (NumPy) leaf, padded to `size` rows by repeating the first row."""
+    idx = np.arange(lo, lo + size)
+    idx = np.where(idx < hi, idx, lo)
+    return tuple(jnp.asarray(leaf[idx]) for leaf in host)
+
+
+class Progress:
+    """Prints one line per chunk to stderr: done, rate, estimated time left."""
+
+    def __init__(self, label: str = "evaluate", stream=None):
+        self.label, self.stream, self.t0 = label, stream or sys.stderr, time.perf_counter()
+
+    def __call__(self, done: int, total: int) -> None:
+        dt = time.perf_counter() - self.t0
+        rate = done / dt if dt > 0 else float("nan")
+        eta = (total - done) / rate if rate > 0 else float("nan")
+        print(
+            f"{self.label}: {done:,}/{total:,} episodes ({100 * done / total:.0f}%), "
+            f"{rate:,.0f} episodes/s, {dt:.1f} s elapsed, ~{eta:.0f} s left",
+            file=self.stream,
+            flush=True,
+        )
+
+
+def evaluate_arrays(
+    ws: Workspace,
+    controller,
+    cfg: SimConfig,
+    robot=None,
+    *,
+    chunk_size: int = 8192,
+    progress=None,
+    on_chunk=None,
+    start_chunk: int = 0,
+) -> dict:
+    """Runs every episode of `ws` to its end and returns per-episode NumPy arrays.
+
+    The batch is cut into chunks of `chunk_size` episodes (the last one padded), each
+    run by one jit-compiled call, so memory stays bounded whatever `B` is. With
+    several local devices each chunk is sharded over them along the batch axis.
+
+    Args:
+        ws, controller, cfg, robot: as for `rollout`.
+        chunk_size: episodes per compiled call; rounded up to a multiple of the device count.
+        progress: None, True (print to stderr) or a callable `(done, total)`.
+        on_chunk: optional `(index, lo, hi, arrays) -> None` called after each chunk.
+        start_chunk: skip the chunks before this index (their results are absent).
+
+    Returns:
+        A dict of `[B]` arrays named as in `EPISODE_FIELDS`.
+    """
+    robot = PointMass() if robot is None else robot
+    check_inputs(ws, cfg, robot)
+    if int(chunk_size) < 1:
+        raise JaxnavError(f"chunk_size: need >= 1, got {chunk_size}")
+    b = ws.batch_size
+    n_dev = jax.local_device_count()
+    size = min(int(chunk_size), b)
+    size = -(-size // n_dev) * n_dev
+    sharding = NamedSharding(batch_mesh(), P("batch")) if n_dev > 1 else None
+    if progress is True:
+        progress = Progress()
+    out = {k: [] for k in EPISODE_FIELDS}
+    host = [np.asarray(leaf) for leaf in ws]
+    n_chunks = -(-b // size)
+    for i in range(start_chunk, n_chunks):
+        lo, hi = i * size, min(b, (i + 1) * size)
+        chunk = _pad_chunk(host, lo, hi, size)
+        if sharding is not None:
+            chunk = jax.device_put(chunk, sharding)
+        res = _final_batch(chunk, controller, cfg, robot)
+        res = {k: np.asarray(v)[: hi - lo] for k, v in res.items()}
+        for k in EPISODE_FIELDS:
+            out[k].append(res[k])
+        if on_chunk is not None:
+            on_chunk(i, lo, hi, res)
+        if progress:
+            progress(hi, b)
+    return {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in out.items()}
+
+
+def evaluate(
+    ws: Workspace,
+    controller,
+    cfg: SimConfig,
+    robot=None,
+    *,
+    chunk_size: int = 8192,
+    progress=None,
+    lyapunov_tol: float = LYAPUNOV_TOL,
+) -> Summary:
+    """Monte Carlo evaluation of a controller on a batch of workspaces.
+
+    Args:
+        ws: a `Workspace` with `B` episodes (any size: it is chunked).
+        controller: any controller pytree.
+        cfg: a `SimConfig` (`save_every` is ignored: no trajectory is kept).
+        robot: None (point mass) or an `RPArm`.
+        chunk_size: episodes per compiled call.
+        progress: None, True (a line per chunk on stderr) or a callable `(done, total)`.
+        lyapunov_tol: largest rise of `L` between steps, relative to `L(0)`, still
+            counted as monotone.
+
+    Returns:
+        A `Summary` (`.to_dict()` is JSON-ready) whose `.episodes` holds the
+        per-episode arrays.
+    """
+    arrays = evaluate_arrays(ws, controller, cfg, robot, chunk_size=chunk_size, progress=progress)
+    return summarize(Episodes.from_arrays(arrays, float(cfg.target_radius)), lyapunov_tol)
