@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav.observe import Observation, observe
+from jaxnav.workspace import validate_arm
 
 
 class Scene(NamedTuple):
@@ -88,6 +89,9 @@ class PointMass:
     def joints(self, state):
         return None
 
+    def validate(self, ws, cfg) -> None:
+        """Host-side checks; the point mass adds none to the workspace's own."""
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -140,6 +144,10 @@ class RPArm:
 
     def joints(self, state):
         return state
+
+    def validate(self, ws, cfg) -> None:
+        """Host-side checks of the arm against a concrete workspace batch."""
+        validate_arm(ws, r1=self.r1, r_max=self.r_max, base=self.base, robot_radius=float(cfg.robot_radius))
 
 
 def vector_field(robot, controller, scene: Scene):

@@ -398,3 +398,34 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
     dtype = jnp.zeros(()).dtype
     size = jnp.broadcast_to(jnp.asarray(c.size, dtype), (n, 2))
     return Workspace(start.astype(dtype), target.astype(dtype), centers.astype(dtype), radii.astype(dtype), mask, size)
+
+
+def validate_arm(ws, *, r1, r_max, base, robot_radius: float) -> None:
+    """Host-side checks of an RP arm against a workspace batch.
+
+    The gripper reaches the annulus `r1 <= |x - base| <= r1 + r_max`. The start must
+    keep the robot radius clear of the singularity disk of radius `r1`.
+
+    Raises:
+        JaxnavError: for a non-positive or non-finite `r1` or `r_max`, a start inside
+            the (inflated) singularity disk or out of reach, or a target out of reach.
+    """
+    for name, value in (("r1", r1), ("r_max", r_max)):
+        v = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(v)) or np.any(v <= 0):
+            raise JaxnavError(f"{name}: the arm's {name} must be finite and positive, got {value!r}")
+    b = np.asarray(base, dtype=float)
+    if b.shape != (2,) or not np.all(np.isfinite(b)):
+        raise JaxnavError(f"base: need a finite (x, y), got {base!r}")
+    r1, r_max = float(r1), float(r_max)
+    rho_s = np.linalg.norm(np.asarray(ws.start) - b, axis=-1)
+    rho_t = np.linalg.norm(np.asarray(ws.target) - b, axis=-1)
+    _check(
+        (rho_s - r1 - robot_radius < 0)[:, None],
+        f"start: inside the arm's singularity disk (radius r1 = {r1:g}, inflated by {robot_radius:g})",
+    )
+    _check((rho_s > r1 + r_max)[:, None], f"start: out of the arm's reach (r1 + r_max = {r1 + r_max:g})")
+    _check(
+        ((rho_t < r1) | (rho_t > r1 + r_max))[:, None],
+        f"target: out of the arm's reach, the annulus {r1:g} <= |target - base| <= {r1 + r_max:g}",
+    )
