@@ -297,8 +297,12 @@ def _pick(x: jax.Array, idx: jax.Array) -> jax.Array:
     return jnp.take_along_axis(x, idx.reshape((-1,) + (1,) * (x.ndim - 1)), axis=1)[:, 0]
 
 
-def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig):
-    """One vectorised draw of `n` workspaces; returns arrays and a per-workspace ok flag."""
+def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None = None):
+    """One vectorised draw of `n` workspaces; returns arrays and a per-workspace ok flag.
+
+    `arm = (r1, r_max, base_x, base_y)` restricts start and target to the arm's
+    reach and keeps obstacles off its singularity disk.
+    """
     kmin, kmax = c.n_obstacles
     kk = max(kmax, 1)
     w, h = c.size
@@ -320,6 +324,9 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig):
             ok = jnp.all((gap >= c.obstacle_gap) | ~placed, axis=-1)  # [n, C]
         else:
             ok = jnp.ones((n, cand), bool)
+        if arm is not None:
+            off_base = jnp.linalg.norm(cc - jnp.array(arm[2:]), axis=-1) - rc - arm[0] >= c.obstacle_gap
+            ok = ok & off_base
         idx, found = _first_true(ok)
         centers = centers.at[:, slot].set(_pick(cc, idx))
         radii = radii.at[:, slot].set(_pick(rc, idx))
@@ -338,21 +345,28 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig):
         clear = dist - radii[:, None] - c.robot_radius - extra
         return jnp.all((clear >= c.clearance) | ~mask[:, None], axis=-1)
 
+    def reachable(p, extra):  # inside the arm's annulus, clear of its singularity disk
+        if arm is None:
+            return jnp.ones(p.shape[:2], bool)
+        r1, r_max = arm[0], arm[1]
+        rho = jnp.linalg.norm(p - jnp.array(arm[2:]), axis=-1)
+        return (rho - r1 - c.robot_radius - extra >= c.clearance) & (rho <= r1 + r_max - c.margin)
+
     ps = lo + jax.random.uniform(k_start, (n, cand, 2)) * span
-    i_s, ok_s = _first_true(clear_of_obstacles(ps, 0.0))
+    i_s, ok_s = _first_true(clear_of_obstacles(ps, 0.0) & reachable(ps, 0.0))
     start = _pick(ps, i_s)
     pt = lo + jax.random.uniform(k_target, (n, cand, 2)) * span
     far = jnp.linalg.norm(pt - start[:, None], axis=-1) >= max(c.min_start_target, c.target_radius * 1.0001)
-    i_t, ok_t = _first_true(clear_of_obstacles(pt, c.target_radius) & far)
+    i_t, ok_t = _first_true(clear_of_obstacles(pt, c.target_radius) & far & reachable(pt, c.target_radius))
     target = _pick(pt, i_t)
     ok = slot_ok.all(axis=0) & ok_s & ok_t
     return (start, target, centers, radii, mask), ok
 
 
-_sample_round_jit = jax.jit(_sample_round, static_argnums=(1, 2))
+_sample_round_jit = jax.jit(_sample_round, static_argnums=(1, 2, 3))
 
 
-def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = None) -> Workspace:
+def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, arm=None) -> Workspace:
     """Draws `n` random workspaces, vectorised in JAX.
 
     Obstacles are placed slot by slot, each from `config.candidates` uniform draws
@@ -364,6 +378,11 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
         key: a `jax.random.key`.
         n: number of workspaces, >= 1.
         config: a `WorkspaceConfig`; default 8 obstacles in 30 x 25.
+        arm: an `RPArm` (or anything with `r1`, `r_max`, `base`): start and target are
+            then drawn inside its reach, the annulus `r1 < |x - base| < r1 + r_max`
+            (keeping `clearance` from the singularity disk inflated by the robot
+            radius and `margin` from the outer rim), and obstacles keep
+            `obstacle_gap` from the singularity disk.
 
     Returns:
         A `Workspace` with `B = n` and `K = max(config.n_obstacles[1], 1)`.
@@ -377,13 +396,17 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
     n = int(n)
     if n < 1:
         raise JaxnavError(f"n: need at least one workspace, got {n}")
-    arrays, ok = _sample_round_jit(jax.random.fold_in(key, 0), n, c)
+    arm_t = None
+    if arm is not None:
+        validate_arm_params(arm.r1, arm.r_max, arm.base)
+        arm_t = (float(arm.r1), float(arm.r_max), float(arm.base[0]), float(arm.base[1]))
+    arrays, ok = _sample_round_jit(jax.random.fold_in(key, 0), n, c, arm_t)
     arrays = list(arrays)
     for r in range(1, c.max_rounds):
         bad = ~ok
         if not bool(bad.any()):
             break
-        redo, ok_r = _sample_round_jit(jax.random.fold_in(key, r), n, c)
+        redo, ok_r = _sample_round_jit(jax.random.fold_in(key, r), n, c, arm_t)
         take = bad & ok_r
         arrays = [jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b_, a) for a, b_ in zip(arrays, redo)]
         ok = ok | ok_r
@@ -400,6 +423,23 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
     return Workspace(start.astype(dtype), target.astype(dtype), centers.astype(dtype), radii.astype(dtype), mask, size)
 
 
+def validate_arm_params(r1, r_max, base) -> None:
+    """Rejects a non-positive or non-finite `r1` or `r_max`, or a malformed base."""
+    for name, value in (("r1", r1), ("r_max", r_max)):
+        try:
+            v = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise JaxnavError(f"{name}: the arm's {name} must be a number, got {value!r}") from None
+        if v.shape != () or not np.isfinite(v) or v <= 0:
+            raise JaxnavError(f"{name}: the arm's {name} must be finite and positive, got {value!r}")
+    try:
+        b = np.asarray(base, dtype=float)
+    except (TypeError, ValueError):
+        b = np.zeros(0)
+    if b.shape != (2,) or not np.all(np.isfinite(b)):
+        raise JaxnavError(f"base: need a finite (x, y), got {base!r}")
+
+
 def validate_arm(ws, *, r1, r_max, base, robot_radius: float) -> None:
     """Host-side checks of an RP arm against a workspace batch.
 
@@ -410,13 +450,8 @@ def validate_arm(ws, *, r1, r_max, base, robot_radius: float) -> None:
         JaxnavError: for a non-positive or non-finite `r1` or `r_max`, a start inside
             the (inflated) singularity disk or out of reach, or a target out of reach.
     """
-    for name, value in (("r1", r1), ("r_max", r_max)):
-        v = np.asarray(value, dtype=float)
-        if not np.all(np.isfinite(v)) or np.any(v <= 0):
-            raise JaxnavError(f"{name}: the arm's {name} must be finite and positive, got {value!r}")
+    validate_arm_params(r1, r_max, base)
     b = np.asarray(base, dtype=float)
-    if b.shape != (2,) or not np.all(np.isfinite(b)):
-        raise JaxnavError(f"base: need a finite (x, y), got {base!r}")
     r1, r_max = float(r1), float(r_max)
     rho_s = np.linalg.norm(np.asarray(ws.start) - b, axis=-1)
     rho_t = np.linalg.norm(np.asarray(ws.target) - b, axis=-1)
