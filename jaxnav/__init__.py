@@ -10,6 +10,15 @@ from jaxnav.observe import Observation, observe
 from jaxnav.robots import PointMass, RPArm
 from jaxnav.solver import EULER, RK4, ButcherTableau, rk_step
 from jaxnav.status import Status
-from jaxnav.workspace import Workspace, WorkspaceConfig, make_workspaces, sample_workspaces
+from jaxnav.workspace import (
+    Workspace,
+    WorkspaceConfig,
+    make_workspaces,
+    pad_obstacles,
+    sample_shares,
+    sample_workspaces,
+)
+from jaxnav.resume import evaluate_resumable
+from jaxnav.sweep import SweepResult, sweep
 
 __version__ = "0.1.0"

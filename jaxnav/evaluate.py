@@ -9,7 +9,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding
+from jax.sharding import AxisType, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from jaxnav.config import SimConfig
@@ -39,7 +39,10 @@ def _final_batch(ws: tuple, controller, cfg: SimConfig, robot, block: int = 64) 
 
 def batch_mesh() -> jax.sharding.Mesh:
     """A one-axis mesh named `batch` over all local devices."""
-    return jax.make_mesh((jax.local_device_count(),), ("batch",), devices=jax.local_devices())
+    # Auto axes: XLA propagates the batch sharding through the while loop itself.
+    return jax.make_mesh(
+        (jax.local_device_count(),), ("batch",), devices=jax.local_devices(), axis_types=(AxisType.Auto,)
+    )
 
 
 def _pad_chunk(host: list, lo: int, hi: int, size: int) -> tuple:
@@ -76,7 +79,7 @@ def evaluate_arrays(
     chunk_size: int = 8192,
     progress=None,
     on_chunk=None,
-    start_chunk: int = 0,
+    load_chunk=None,
 ) -> dict:
     """Runs every episode of `ws` to its end and returns per-episode NumPy arrays.
 
@@ -88,13 +91,16 @@ def evaluate_arrays(
         ws, controller, cfg, robot: as for `rollout`.
         chunk_size: episodes per compiled call; rounded up to a multiple of the device count.
         progress: None, True (print to stderr) or a callable `(done, total)`.
-        on_chunk: optional `(index, lo, hi, arrays) -> None` called after each chunk.
-        start_chunk: skip the chunks before this index (their results are absent).
+        on_chunk: optional `(index, lo, hi, arrays) -> None` called after each computed chunk.
+        load_chunk: optional `(index, lo, hi) -> arrays or None`; a chunk it returns is
+            taken as done and not computed (how resumable runs skip finished work).
 
     Returns:
         A dict of `[B]` arrays named as in `EPISODE_FIELDS`.
     """
     robot = PointMass() if robot is None else robot
+    if isinstance(cfg, SimConfig):
+        cfg = cfg.replace(save_every=0)  # no trajectory is kept, so its spacing must not matter
     check_inputs(ws, cfg, robot)
     if int(chunk_size) < 1:
         raise JaxnavError(f"chunk_size: need >= 1, got {chunk_size}")
@@ -108,17 +114,19 @@ def evaluate_arrays(
     out = {k: [] for k in EPISODE_FIELDS}
     host = [np.asarray(leaf) for leaf in ws]
     n_chunks = -(-b // size)
-    for i in range(start_chunk, n_chunks):
+    for i in range(n_chunks):
         lo, hi = i * size, min(b, (i + 1) * size)
-        chunk = _pad_chunk(host, lo, hi, size)
-        if sharding is not None:
-            chunk = jax.device_put(chunk, sharding)
-        res = _final_batch(chunk, controller, cfg, robot)
-        res = {k: np.asarray(v)[: hi - lo] for k, v in res.items()}
+        res = load_chunk(i, lo, hi) if load_chunk is not None else None
+        if res is None:
+            chunk = _pad_chunk(host, lo, hi, size)
+            if sharding is not None:
+                chunk = jax.device_put(chunk, sharding)
+            res = _final_batch(chunk, controller, cfg, robot)
+            res = {k: np.asarray(v)[: hi - lo] for k, v in res.items()}
+            if on_chunk is not None:
+                on_chunk(i, lo, hi, res)
         for k in EPISODE_FIELDS:
             out[k].append(res[k])
-        if on_chunk is not None:
-            on_chunk(i, lo, hi, res)
         if progress:
             progress(hi, b)
     return {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in out.items()}

@@ -464,3 +464,39 @@ def validate_arm(ws, *, r1, r_max, base, robot_radius: float) -> None:
         ((rho_t < r1) | (rho_t > r1 + r_max))[:, None],
         f"target: out of the arm's reach, the annulus {r1:g} <= |target - base| <= {r1 + r_max:g}",
     )
+
+
+def pad_obstacles(ws: Workspace, k: int) -> Workspace:
+    """The same workspaces with `k >= K` obstacle slots (new slots masked off).
+
+    Batches padded to a common `K` share one compilation, so sweeps over the
+    obstacle count compile once.
+    """
+    b, k0 = ws.radii.shape
+    if k < k0:
+        raise JaxnavError(f"pad_obstacles: cannot pad {k0} obstacle slots down to {k}")
+    if k == k0:
+        return ws
+    extra = k - k0
+    dtype = ws.radii.dtype
+    return ws._replace(
+        centers=jnp.concatenate([ws.centers, jnp.full((b, extra, 2), PAD_CENTER, dtype)], axis=1),
+        radii=jnp.concatenate([ws.radii, jnp.full((b, extra), PAD_RADIUS, dtype)], axis=1),
+        mask=jnp.concatenate([ws.mask, jnp.zeros((b, extra), bool)], axis=1),
+    )
+
+
+def sample_shares(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, shares: int = 1, arm=None):
+    """`n` workspaces drawn as `shares` equal parts, part `p` from `fold_in(key, p)`.
+
+    This is how each process of a multi-host run draws its own part
+    (`sample_workspaces(fold_in(key, process_index), n // shares)`); drawing all
+    parts in one process gives the same episodes. `shares=1` is plain
+    `sample_workspaces(key, n)`.
+    """
+    if shares == 1:
+        return sample_workspaces(key, n, config, arm=arm)
+    if shares < 1 or n % shares:
+        raise JaxnavError(f"shares: {shares} must be >= 1 and divide n = {n}")
+    parts = [sample_workspaces(jax.random.fold_in(key, p), n // shares, config, arm=arm) for p in range(shares)]
+    return Workspace(*(jnp.concatenate(leaves) for leaves in zip(*parts)))

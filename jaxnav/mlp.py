@@ -1,0 +1,113 @@
+"""The paper's two-network controller, `eps = y1 * y2 * eps_max`, and its input encodings.
+
+ANN1 (tanh hidden and output) gives the turn direction `y1` in (-1, 1), trained
+on the teacher's labels -1 (right), 0 (none), +1 (left); ANN2 (sigmoid hidden and
+output) gives the turn size `y2 = |eps| / eps_max` in (0, 1). Both see the same
+three raw features of the nearest obstacle and the target:
+
+- `"paper"` (default, the paper's inputs): `(R, phi, theta)`, raw angles in
+  `(-pi, pi]`. The labels depend on `theta - phi` only, whose wrap at +-pi cuts
+  the input square into diagonal bands, so the networks must learn those bands.
+- `"relative"`: `(R, sin delta, cos delta)`, `delta = theta - phi`; continuous,
+  and it needs no `atan2` (the most expensive operation on a CPU, DESIGN.md
+  section 6).
+
+Each network carries its own input scaling (`jaxnav.nn.Net`), so a saved
+controller applies to raw features.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav.errors import JaxnavError
+from jaxnav.nn import Net, net_apply
+from jaxnav.observe import Observation
+
+ENCODINGS = ("paper", "relative")
+FEATURE_NAMES = {"paper": ("R", "phi", "theta"), "relative": ("R", "sin_delta", "cos_delta")}
+
+
+def check_encoding(encoding: str) -> str:
+    if encoding not in ENCODINGS:
+        raise JaxnavError(f"encoding: unknown {encoding!r}, expected one of {list(ENCODINGS)}")
+    return encoding
+
+
+def encode(obs: Observation, encoding: str = "paper") -> jax.Array:
+    """The `[3]` network input of one observation."""
+    if encoding == "paper":
+        return jnp.stack([obs.R, obs.phi, obs.theta])
+    if encoding == "relative":
+        return jnp.stack([obs.R, obs.sin_delta, obs.cos_delta])
+    raise JaxnavError(f"encoding: unknown {encoding!r}, expected one of {list(ENCODINGS)}")
+
+
+def _static(default):
+    return dataclasses.field(default=default, metadata=dict(static=True))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class MLPController:
+    """The paper's neural controller: `eps = y1 * y2 * eps_max`.
+
+    A pytree: the layers and scalings of both networks and `eps_max` are leaves
+    (so a rollout is differentiable in them and they can be vmapped); the
+    encoding, the activations and the rounding switch are static.
+
+    Attributes:
+        ann1: direction network (`Net`), 3 inputs, 1 output.
+        ann2: angle network (`Net`), 3 inputs, 1 output.
+        eps_max: largest turn, radians (`<= pi/2` keeps Theorem 1's condition).
+        encoding: "paper" `(R, phi, theta)` or "relative" `(R, sin delta, cos delta)`.
+        round_direction: round `y1` to {-1, 0, +1} (an evaluation option; the
+            gradient through `y1` is then zero).
+        act1: (hidden, output) activations of ANN1, default tanh, tanh.
+        act2: (hidden, output) activations of ANN2, default sigmoid, sigmoid.
+    """
+
+    ann1: Net
+    ann2: Net
+    eps_max: float = math.pi / 2
+    encoding: str = _static("paper")
+    round_direction: bool = _static(False)
+    act1: tuple[str, str] = _static(("tanh", "tanh"))
+    act2: tuple[str, str] = _static(("sigmoid", "sigmoid"))
+
+    def features(self, obs: Observation) -> jax.Array:
+        """The raw `[3]` input of both networks."""
+        return encode(obs, self.encoding)
+
+    def outputs(self, obs: Observation) -> tuple[jax.Array, jax.Array]:
+        """`(y1, y2)`, the two networks' scalar outputs (y1 rounded if asked)."""
+        x = self.features(obs)
+        y1 = net_apply(self.ann1, x, *self.act1)[0]
+        y2 = net_apply(self.ann2, x, *self.act2)[0]
+        if self.round_direction:
+            y1 = jnp.round(y1)
+        return y1, y2
+
+    def direction(self, obs: Observation) -> jax.Array:
+        """ANN1's output `y1` (continuous unless `round_direction`)."""
+        return self.outputs(obs)[0]
+
+    def magnitude(self, obs: Observation) -> jax.Array:
+        """ANN2's output `y2`, the predicted `|eps| / eps_max`."""
+        return self.outputs(obs)[1]
+
+    def __call__(self, obs: Observation) -> jax.Array:
+        y1, y2 = self.outputs(obs)
+        return y1 * y2 * self.eps_max
+
+    def replace(self, **changes) -> MLPController:
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def widths(self) -> tuple[int, int]:
+        """Hidden widths of ANN1 and ANN2."""
+        return self.ann1.sizes[1], self.ann2.sizes[1]

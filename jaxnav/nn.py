@@ -1,0 +1,192 @@
+"""Pure-JAX multilayer perceptrons: parameters as a list of `(w, b)` pairs.
+
+The paper's networks (section "Artificial Neural Network (ANN) Technique") have
+one hidden layer of `m` neurons; ANN1 uses tanh in the hidden and output
+layers, ANN2 the sigmoid. Everything here works for any depth, is written for
+one input vector or any leading batch axes, and is differentiable in the
+parameters.
+
+Input scaling is part of a network: a `Net` holds the layers and the affine map
+`x_scaled = (x - offset) / scale` that was fitted to the training inputs, so a
+saved network can be applied to raw features. Hidden units may be switched off
+with a `hidden_mask` (used by training sweeps that pad every width to the
+largest one so that one compilation trains networks of several widths).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.errors import JaxnavError
+
+Params = list  # list[tuple[jax.Array, jax.Array]]: weights [n_in, n_out], biases [n_out]
+
+
+def _linear(x):
+    return x
+
+
+ACTIVATIONS = {
+    "tanh": jnp.tanh,
+    "sigmoid": jax.nn.sigmoid,
+    "linear": _linear,
+}
+
+
+def activation(name: str):
+    """The activation function called `name` ("tanh", "sigmoid" or "linear")."""
+    try:
+        return ACTIVATIONS[name]
+    except KeyError:
+        raise JaxnavError(f"activation: unknown {name!r}, expected one of {sorted(ACTIVATIONS)}") from None
+
+
+def activation_derivative(name: str, y):
+    """Derivative of the activation expressed through its output `y = Phi(X)`.
+
+    `tanh' = 1 - y^2`, `sigmoid' = y (1 - y)`, `linear' = 1`; used by the paper's
+    backpropagation rule in `jaxnav.train`.
+    """
+    if name == "tanh":
+        return 1.0 - y * y
+    if name == "sigmoid":
+        return y * (1.0 - y)
+    if name == "linear":
+        return jnp.ones_like(y)
+    raise JaxnavError(f"activation: unknown {name!r}, expected one of {sorted(ACTIVATIONS)}")
+
+
+class Net(NamedTuple):
+    """A network with its input scaling (a pytree; every leaf is an array).
+
+    Attributes:
+        layers: list of `(w, b)` with `w: [n_in, n_out]`, `b: [n_out]`.
+        offset: `[n_in]` subtracted from the raw input.
+        scale: `[n_in]` the shifted input is divided by it.
+    """
+
+    layers: list
+    offset: jax.Array
+    scale: jax.Array
+
+    @property
+    def sizes(self) -> tuple[int, ...]:
+        """Layer sizes `(n_in, m, ..., n_out)`."""
+        return (int(self.layers[0][0].shape[0]),) + tuple(int(w.shape[1]) for w, _ in self.layers)
+
+
+def init_mlp(key: jax.Array, sizes: Sequence[int], *, dtype=None, bias_init: float = 0.0) -> Params:
+    """Random parameters for a fully connected network.
+
+    Weights are drawn from `N(0, 1/n_in)` (LeCun normal: unit-variance
+    pre-activations for unit-variance inputs, the right regime for tanh and the
+    sigmoid); biases are `bias_init`.
+
+    Args:
+        key: a `jax.random.key`.
+        sizes: `(n_in, m_1, ..., n_out)`, at least two entries, all >= 1.
+        dtype: float dtype (default the JAX default float).
+        bias_init: initial value of every bias.
+
+    Returns:
+        A list of `(w, b)` pairs, one per layer.
+    """
+    sizes = [int(s) for s in sizes]
+    if len(sizes) < 2 or min(sizes) < 1:
+        raise JaxnavError(f"sizes: need at least an input and an output size, all >= 1, got {sizes}")
+    dtype = dtype or jnp.zeros(()).dtype
+    keys = jax.random.split(key, len(sizes) - 1)
+    params = []
+    for k, n_in, n_out in zip(keys, sizes[:-1], sizes[1:]):
+        w = jax.random.normal(k, (n_in, n_out), dtype) / np.sqrt(n_in)
+        b = jnp.full((n_out,), bias_init, dtype)
+        params.append((w, b))
+    return params
+
+
+def mlp_apply(params: Params, x, hidden: str = "tanh", output: str = "tanh", hidden_mask=None):
+    """Applies the network to `x: [..., n_in]`; returns `[..., n_out]`.
+
+    Args:
+        params: list of `(w, b)`.
+        x: inputs, already scaled.
+        hidden: activation of every hidden layer.
+        output: activation of the output layer.
+        hidden_mask: optional `[m]` 0/1 array multiplying the activations of the
+            first hidden layer; masked units contribute nothing and get zero
+            gradient.
+    """
+    act_h, act_o = activation(hidden), activation(output)
+    h = x
+    for i, (w, b) in enumerate(params[:-1]):
+        h = act_h(h @ w + b)
+        if i == 0 and hidden_mask is not None:
+            h = h * hidden_mask
+    w, b = params[-1]
+    return act_o(h @ w + b)
+
+
+def scale_inputs(net: Net, x):
+    """`(x - offset) / scale`."""
+    return (x - net.offset) / net.scale
+
+
+def net_apply(net: Net, x, hidden: str = "tanh", output: str = "tanh", hidden_mask=None):
+    """Scales the raw input `x: [..., n_in]` with the net's scaling, then applies it."""
+    return mlp_apply(net.layers, scale_inputs(net, x), hidden, output, hidden_mask)
+
+
+def fit_scaling(x, kind: str = "standard", ranges=None) -> tuple[np.ndarray, np.ndarray]:
+    """Input scaling `(offset, scale)` for raw inputs `x: [N, n_in]`.
+
+    Args:
+        x: training inputs (NumPy or JAX).
+        kind: "standard" (mean and standard deviation of `x`), "range" (the given
+            fixed `ranges`, mapped to [-1, 1]) or "none".
+        ranges: for "range", a sequence of `(lo, hi)` per input.
+
+    Returns:
+        `offset, scale`, float32 NumPy arrays of shape `[n_in]`; a constant input
+        gets scale 1.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n_in = x.shape[-1]
+    if kind == "standard":
+        offset = x.mean(axis=0)
+        scale = x.std(axis=0)
+        scale = np.where(scale > 1e-12, scale, 1.0)
+    elif kind == "range":
+        if ranges is None or len(ranges) != n_in:
+            raise JaxnavError(f"ranges: need {n_in} (lo, hi) pairs for kind='range', got {ranges!r}")
+        lo = np.array([r[0] for r in ranges], dtype=np.float64)
+        hi = np.array([r[1] for r in ranges], dtype=np.float64)
+        if not np.all(hi > lo):
+            raise JaxnavError(f"ranges: need lo < hi for every input, got {ranges!r}")
+        offset, scale = (lo + hi) / 2, (hi - lo) / 2
+    elif kind == "none":
+        offset, scale = np.zeros(n_in), np.ones(n_in)
+    else:
+        raise JaxnavError(f"scaling: unknown kind {kind!r}, expected 'standard', 'range' or 'none'")
+    return offset.astype(np.float32), scale.astype(np.float32)
+
+
+def make_net(layers: Params, offset=None, scale=None) -> Net:
+    """A `Net` from layers and an optional scaling (identity by default)."""
+    n_in = int(layers[0][0].shape[0])
+    dtype = layers[0][0].dtype
+    offset = jnp.zeros((n_in,), dtype) if offset is None else jnp.asarray(offset, dtype)
+    scale = jnp.ones((n_in,), dtype) if scale is None else jnp.asarray(scale, dtype)
+    return Net(layers=[(jnp.asarray(w), jnp.asarray(b)) for w, b in layers], offset=offset, scale=scale)
+
+
+def unpad_hidden(layers: Params, width: int) -> Params:
+    """Keeps the first `width` units of the (single) hidden layer of a padded network."""
+    if len(layers) != 2:
+        raise JaxnavError(f"unpad_hidden: needs one hidden layer, got {len(layers) - 1}")
+    (w1, b1), (w2, b2) = layers
+    return [(w1[:, :width], b1[:width]), (w2[:width], b2)]

@@ -1,0 +1,81 @@
+"""Small shared fixtures for the core simulator tests.
+
+Compilation dominates the cost of these tests (a rollout compiles in ~3 s on the
+2-core CPU), so the fixtures fix a few shapes that many tests reuse: `B = 8`
+workspaces with `K = 4` obstacle slots under `CFG`, and `B = 4` obstacle-free
+workspaces. `dt`, `v0`, the radii and controller parameters are traced, so
+changing them does not recompile; `steps`, `save_every`, `B`, `K` and the
+controller type do.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+import jaxnav
+
+K_SLOTS = 4
+
+# The standard simulation: 2000 RK4 steps of 0.05 s (100 s), target radius 1.
+CFG = jaxnav.SimConfig(dt=0.05, steps=2000, v0=3.0, d_max=2.0, robot_radius=0.25, target_radius=1.0, save_every=20)
+
+# Sampled workspaces of the same shape as the hand-built scenarios ([8, 4]).
+SMALL_WS_CONFIG = jaxnav.WorkspaceConfig(
+    n_obstacles=(0, K_SLOTS), radius_range=(1.0, 2.5), min_start_target=8.0, target_radius=1.0
+)
+
+
+def build_workspaces(scenarios, k: int = K_SLOTS, cfg: jaxnav.SimConfig = CFG, masked=()):
+    """Workspaces from `[(start, target, [(centre, radius), ...]), ...]`, padded to `k` slots.
+
+    `masked` holds `(episode, centre, radius)` obstacles that are written into a free
+    slot with mask False: real-looking disks that must be ignored.
+    """
+    b = len(scenarios)
+    start = np.array([s for s, _, _ in scenarios], float)
+    target = np.array([t for _, t, _ in scenarios], float)
+    centers = np.zeros((b, k, 2))
+    radii = np.ones((b, k))
+    mask = np.zeros((b, k), bool)
+    for i, (_, _, obstacles) in enumerate(scenarios):
+        for j, (c, r) in enumerate(obstacles):
+            centers[i, j], radii[i, j], mask[i, j] = c, r, True
+    for i, c, r in masked:
+        j = int(mask[i].sum())
+        centers[i, j], radii[i, j] = c, r
+    return jaxnav.make_workspaces(
+        start,
+        target,
+        centers,
+        radii,
+        mask,
+        robot_radius=float(cfg.robot_radius),
+        target_radius=float(cfg.target_radius),
+    )
+
+
+@pytest.fixture(scope="session")
+def cfg() -> jaxnav.SimConfig:
+    return CFG
+
+
+@pytest.fixture(scope="session")
+def sampled_ws() -> jaxnav.Workspace:
+    """Eight sampled workspaces with 0 to 4 obstacles, shape [8, 4]."""
+    return jaxnav.sample_workspaces(jax.random.key(0), 8, SMALL_WS_CONFIG)
+
+
+@pytest.fixture(scope="session")
+def free_ws() -> jaxnav.Workspace:
+    """Four obstacle-free workspaces (K = 0) in all four directions and a diagonal."""
+    start = np.array([[5.0, 12.5], [3.0, 3.0], [27.0, 20.0], [15.0, 2.0]])
+    target = np.array([[15.0, 12.5], [10.0, 9.0], [20.0, 15.0], [15.0, 14.0]])
+    return jaxnav.make_workspaces(start, target, np.zeros((4, 0, 2)), np.zeros((4, 0)))
+
+
+@pytest.fixture(scope="session")
+def build():
+    """The `build_workspaces` helper, as a fixture."""
+    return build_workspaces
