@@ -78,6 +78,14 @@ def _int_at_least(lo: int):
     return parse
 
 
+def _seed(text: str) -> int:
+    """A seed in [0, 2^32): without x64, JAX keeps only the low 32 bits, so larger seeds would collide."""
+    value = _int_at_least(0)(text)
+    if value >= 2**32:
+        raise argparse.ArgumentTypeError(f"need a seed below 2^32, got {value}")
+    return value
+
+
 def _float(text: str) -> float:
     try:
         value = float(text)
@@ -181,10 +189,14 @@ def make_robot(args):
 
 
 def make_sim_config(args, steps: int | None = None, save_every: int = 0) -> SimConfig:
-    """A `SimConfig` from the shared simulation options (`steps` 1 as a placeholder)."""
+    """A validated `SimConfig` from the shared simulation options.
+
+    Without `steps` or `--steps` the step count is a placeholder; `choose_steps` sets it.
+    """
+    placeholder = args.steps or save_every or 1  # until the horizon is chosen; must be a multiple of save_every
     cfg = SimConfig(
         dt=args.dt,
-        steps=steps if steps is not None else (args.steps or 1),
+        steps=steps if steps is not None else placeholder,
         v0=args.v0,
         d_max=args.d_max,
         robot_radius=args.robot_radius,
@@ -310,26 +322,20 @@ def _add_sim_args(p) -> None:
     )
 
 
-def _add_sampling_args(p, *, n_default, obstacles_default) -> None:
+def _add_sampling_args(p, *, seed_default, n_default, n_help: str = "") -> None:
+    """--seed, --n, --obstacles, --radius-range. Defaults of None mean "not given" (plot uses
+    that to reject them beside --scenario); `n_help` then says what the default is."""
     g = p.add_argument_group("sampled workspaces")
+    seed_help = "" if seed_default is None else f" (default {seed_default})"
     g.add_argument(
-        "--seed",
-        type=int,
-        default=None if n_default is None else 0,
-        metavar="S",
-        help="random seed, jax.random.key(S)" + ("" if n_default is None else " (default 0)"),
+        "--seed", type=_seed, default=seed_default, metavar="S", help=f"random seed, jax.random.key(S){seed_help}"
     )
-    g.add_argument(
-        "--n",
-        type=_int_at_least(1),
-        default=n_default,
-        metavar="N",
-        help="number of workspaces" + ("" if n_default is None else f" (default {n_default})"),
-    )
+    n_help = n_help or ("" if n_default is None else f" (default {n_default})")
+    g.add_argument("--n", type=_int_at_least(1), default=n_default, metavar="N", help=f"number of workspaces{n_help}")
     g.add_argument(
         "--obstacles",
         type=_int_range,
-        default=obstacles_default,
+        default=None if seed_default is None else _WS.n_obstacles,
         metavar="MIN:MAX",
         help=f"obstacle count per workspace, drawn uniformly (default {_WS.n_obstacles[0]}:{_WS.n_obstacles[1]})",
     )
@@ -364,12 +370,14 @@ def _add_evaluate(subparsers) -> None:
     p = subparsers.add_parser(
         "evaluate",
         help="Monte Carlo evaluation on sampled workspaces",
-        description="Samples N workspaces, runs every episode to its end and writes DIR/summary.json "
-        "(summary fields, settings, versions) and DIR/episodes.npz (per-episode arrays, workspaces).",
-        epilog="example: jaxnav evaluate --controller teacher --n 10000 --obstacles 4:10 --seed 0 --out runs/t",
+        description="Samples N workspaces from jax.random.key(S), runs every episode to its end and writes\n"
+        "DIR/summary.json (summary fields, settings, versions) and DIR/episodes.npz (per-episode\n"
+        "arrays and the workspaces), both atomically, then prints a table.",
+        epilog="example:\n  jaxnav evaluate --controller teacher --n 10000 --obstacles 4:10 --seed 0 --out runs/t",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _add_controller_args(p)
-    _add_sampling_args(p, n_default=1000, obstacles_default=_WS.n_obstacles)
+    _add_sampling_args(p, seed_default=0, n_default=1000)
     _add_sim_args(p)
     _add_robot_args(p)
     p.add_argument(
@@ -453,7 +461,8 @@ def _cmd_evaluate(args) -> int:
     _make_out_dir(out_dir)
     io.save_episodes(out_dir / "episodes.npz", summary.episodes, extra=extra)
     io.write_json(out_dir / "summary.json", record)
-    print(summary.table(f"{args.controller} on {args.n:,} workspaces, seed {args.seed}, {cfg.steps:,} steps"))
+    who = args.controller if args.robot == "point" else f"{args.controller} ({args.robot})"
+    print(summary.table(f"{who} on {args.n:,} workspaces, seed {args.seed}, {cfg.steps:,} steps"))
     _info(args, f"wrote {out_dir / 'summary.json'} and {out_dir / 'episodes.npz'} ({elapsed:.1f} s)")
     return 0
 
@@ -462,21 +471,23 @@ def _cmd_evaluate(args) -> int:
 
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 MAX_PANELS = 16
+PLOT_N = 4
 
 
 def _add_plot(subparsers) -> None:
     p = subparsers.add_parser(
         "plot",
         help="Fig. 7-style trajectories, v(t) and L(t) = v^2/2",
-        description="Draws the paths of one or more controllers on the paper's Fig. 7 scenarios or on "
-        "sampled workspaces, with the speed v(t) and Lyapunov function L(t) = v^2/2 from the saved positions.",
-        epilog="examples: jaxnav plot --scenario fig7a --controller teacher,apf --out fig7a.png\n"
-        "          jaxnav plot --seed 3 --n 4 --obstacles 6:8 --out sampled.png",
+        description="Draws the paths of one or more controllers on one of the paper's Fig. 7 scenarios\n"
+        "(--scenario) or on sampled workspaces (--seed, --n, --obstacles), with the speed v(t) and\n"
+        "the Lyapunov function L(t) = v^2/2 computed from the saved positions.",
+        epilog="examples:\n  jaxnav plot --scenario fig7a --controller teacher,apf --out fig7a.png\n"
+        "  jaxnav plot --seed 3 --n 4 --obstacles 6:8 --out sampled.png",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", choices=sorted(plot.FIG7), default=None, help="one of the paper's Fig. 7 scenarios")
     _add_controller_args(p, several=True)
-    _add_sampling_args(p, n_default=None, obstacles_default=None)
+    _add_sampling_args(p, seed_default=None, n_default=None, n_help=f" (default {PLOT_N} with --seed)")
     _add_sim_args(p)
     p.add_argument(
         "--save-every",
@@ -500,7 +511,7 @@ def _plot_workspaces(args, cfg: SimConfig):
             raise JaxnavError("plot: --n and --obstacles go with --seed, not with --scenario")
         s = plot.fig7_scenarios(cfg)[args.scenario]
         return s.workspace, f"Fig. 7{s.caption}"
-    args.n = 4 if args.n is None else args.n
+    args.n = PLOT_N if args.n is None else args.n
     args.obstacles = _WS.n_obstacles if args.obstacles is None else args.obstacles
     if args.n > MAX_PANELS:
         raise JaxnavError(f"--n: plot draws at most {MAX_PANELS} workspaces, got {args.n}")

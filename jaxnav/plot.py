@@ -155,6 +155,15 @@ STATUS_STYLE = {
 """End-of-path marker and colour per episode status."""
 
 CONTROLLER_COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:brown", "tab:pink")
+CONTROLLER_LINES = ("-", "--", "-.", ":")
+"""Colour and line style of the i-th controller drawn, so overlapping paths stay visible."""
+
+
+def controller_style(i: int) -> dict:
+    """Line colour and style of the `i`-th controller of a comparison."""
+    return dict(
+        color=CONTROLLER_COLORS[i % len(CONTROLLER_COLORS)], linestyle=CONTROLLER_LINES[i % len(CONTROLLER_LINES)]
+    )
 
 
 def _as_dict(outputs) -> dict:
@@ -226,13 +235,13 @@ def _workspace_legend_handles(cfg: SimConfig) -> list:
     ]
 
 
-def plot_path(ax, out, index: int = 0, *, color="tab:blue", label: str = ""):
+def plot_path(ax, out, index: int = 0, *, color="tab:blue", linestyle="-", label: str = ""):
     """Draws the saved path of episode `index` up to its end, with a status marker at the end."""
     n = _valid_steps(out, index)
     p = np.asarray(out.positions)[index, :n]
     status = Status(int(np.asarray(out.status)[index]))
     style = STATUS_STYLE[status]
-    ax.plot(p[:, 0], p[:, 1], color=color, linewidth=1.6, zorder=4, label=label or None)
+    ax.plot(p[:, 0], p[:, 1], color=color, linestyle=linestyle, linewidth=1.6, zorder=4, label=label or None)
     ax.plot(
         p[-1:, 0],
         p[-1:, 1],
@@ -258,7 +267,7 @@ def legend_handles(out, cfg: SimConfig, indices=(0,)) -> list:
         text = label or "path"
         if len(codes) == 1:
             text += f": {STATUS_STYLE[codes[0]]['label']}"
-        handles.append(Line2D([], [], color=CONTROLLER_COLORS[i % len(CONTROLLER_COLORS)], label=text))
+        handles.append(Line2D([], [], label=text, **controller_style(i)))
     for status in sorted(statuses):
         style = STATUS_STYLE[status]
         handles.append(
@@ -294,7 +303,7 @@ def plot_trajectories(ws: Workspace, out, cfg: SimConfig, ax=None, *, index: int
         _, ax = plt.subplots(figsize=(6.4, 5.4), layout="constrained")
     plot_workspace(ax, ws, cfg, index)
     for i, (label, o) in enumerate(_as_dict(out).items()):
-        plot_path(ax, o, index, color=CONTROLLER_COLORS[i % len(CONTROLLER_COLORS)], label=label)
+        plot_path(ax, o, index, label=label, **controller_style(i))
     if legend:
         ax.legend(handles=legend_handles(out, cfg, [index]), loc="best", fontsize="x-small", framealpha=0.85)
     return ax
@@ -325,22 +334,22 @@ def plot_speed_lyapunov(ws: Workspace, out, cfg: SimConfig, axes=None, *, index=
     indices = [index] if np.ndim(index) == 0 else list(index)
     v0 = float(cfg.v0)
     for i, (label, o) in enumerate(_as_dict(out).items()):
-        color = CONTROLLER_COLORS[i % len(CONTROLLER_COLORS)]
+        style = controller_style(i)
         for j, b in enumerate(indices):
             n = _valid_steps(o, b)
             t = np.asarray(o.times)[:n]
             v = speed_from_positions(np.asarray(o.positions)[b, :n], np.asarray(ws.target)[b], v0)
             lab = (label or "from path") if j == 0 else None
-            ax_v.plot(t, v, color=color, linewidth=1.4, label=lab)
-            ax_l.plot(t, 0.5 * v**2, color=color, linewidth=1.4, label=lab)
+            ax_v.plot(t, v, linewidth=1.4, label=lab, **style)
+            ax_l.plot(t, 0.5 * v**2, linewidth=1.4, label=lab, **style)
     if reference:
         b = indices[0]
         d0 = float(np.linalg.norm(np.asarray(ws.target)[b] - np.asarray(ws.start)[b]))
         t_end = max(float(np.asarray(o.times)[_valid_steps(o, b) - 1]) for o in _as_dict(out).values())
         t = np.linspace(0.0, max(t_end, 1e-9), 200)
         v_free = v0 / (1.0 + v0 * t / d0) ** 2
-        ax_v.plot(t, v_free, color="0.4", linestyle="--", linewidth=1.0, label="obstacle-free")
-        ax_l.plot(t, 0.5 * v_free**2, color="0.4", linestyle="--", linewidth=1.0, label="obstacle-free")
+        ax_v.plot(t, v_free, color="0.35", linestyle=":", linewidth=1.3, label="obstacle-free")
+        ax_l.plot(t, 0.5 * v_free**2, color="0.35", linestyle=":", linewidth=1.3, label="obstacle-free")
     ax_v.set_ylabel("speed $v$ (length/s)")
     ax_l.set_ylabel("$L = v^2/2$ (length$^2$/s$^2$)")
     ax_l.set_xlabel("time $t$ (s)")

@@ -238,7 +238,7 @@ class WorkspaceConfig:
     non_overlapping: bool = True
     obstacle_gap: float = 0.5
     robot_radius: float = 0.25
-    target_radius: float = 0.5
+    target_radius: float = 1.0
     clearance: float = 0.5
     margin: float = 1.0
     min_start_target: float = 10.0
@@ -267,9 +267,8 @@ class WorkspaceConfig:
             raise JaxnavError("candidates and max_rounds must be >= 1")
         lo = max(self.margin, self.robot_radius, self.target_radius)
         if 2 * lo >= min(w, h):
-            raise JaxnavError(
-                f"margin {self.margin:g}: leaves no room for start or target in a {w:g} x {h:g} workspace"
-            )
+            which = max(("margin", "robot_radius", "target_radius"), key=lambda k: getattr(self, k))
+            raise JaxnavError(f"{which} {lo:g}: leaves no room for start or target in a {w:g} x {h:g} workspace")
         span = math.hypot(w - 2 * lo, h - 2 * lo)
         if self.min_start_target >= span:
             raise JaxnavError(

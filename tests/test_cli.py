@@ -138,6 +138,13 @@ def test_make_controller_and_robot():
     assert isinstance(cli.make_robot(argparse.Namespace(robot="point")), jaxnav.PointMass)
 
 
+def test_make_sim_config_without_steps_accepts_any_save_every():
+    args = cli.build_parser().parse_args(["plot", "--scenario", "fig7a", "--save-every", "7", "--out", "f.png"])
+    cfg = cli.make_sim_config(args, save_every=args.save_every)
+    assert cfg.save_every == 7 and cfg.steps % 7 == 0
+    assert (cfg.dt, cfg.v0, cfg.d_max, cfg.robot_radius, cfg.target_radius) == (0.1, 3.0, 2.0, 0.25, 1.0)
+
+
 def test_help_and_version(capsys):
     for argv in (["--help"], ["evaluate", "--help"], ["plot", "--help"], ["--version"]):
         code, out, _ = run(argv, capsys)
@@ -161,6 +168,8 @@ BAD = {
     "negative n": (["evaluate", "--n", "-3", "--out", "x"], "--n"),
     "zero n": (["evaluate", "--n", "0", "--out", "x"], "--n"),
     "non-integer n": (["evaluate", "--n", "2.5", "--out", "x"], "--n"),
+    "negative seed": (["evaluate", "--seed", "-1", "--out", "x"], "--seed"),
+    "seed of 2^32": (["evaluate", "--seed", str(2**32), "--out", "x"], "2^32"),
     "zero steps": (["evaluate", "--steps", "0", "--out", "x"], "--steps"),
     "zero dt": ([*EVAL, "--dt", "0", "--out", "x"], "--dt"),
     "negative dt": ([*EVAL, "--dt", "-0.1", "--out", "x"], "--dt"),
@@ -207,17 +216,13 @@ def test_out_that_is_a_file(tmp_path, capsys):
     assert_one_line_error(code, err, "not a directory")
 
 
-def test_infeasible_sampling_after_rounds(tmp_path, capsys):
-    """Dense requests that pass the quick check fail after the sampling rounds, never loop."""
-    argv = ["evaluate", "--n", "2", "--obstacles", "25:25", "--radius-range", "2:2.5", "--out", tmp_path / "d"]
-    code, _, err = run(argv, capsys)
-    assert_one_line_error(code, err, "could not be drawn")
-
-
-def test_arm_out_of_reach_names_the_arm(tmp_path, capsys):
+def test_infeasible_sampling_after_rounds_names_the_arm(tmp_path, capsys):
+    """A request that passes the quick checks but cannot be met fails after the sampling
+    rounds (never loops), in one line that points at the arm's reach."""
     argv = ["evaluate", "--robot", "arm", "--r1", "40", "--n", "4", "--obstacles", "0:0", "--out", tmp_path / "a"]
     code, _, err = run(argv, capsys)
-    assert_one_line_error(code, err, "arm's reach")
+    assert_one_line_error(code, err, "could not be drawn")
+    assert "arm's reach, 40 < |x - base| < 70" in err
 
 
 def test_bad_argument_subprocess(tmp_path):

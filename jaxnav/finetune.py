@@ -1,0 +1,241 @@
+"""Fine-tuning a controller by gradient descent through differentiable RK4 rollouts.
+
+The training rollout is the simulator's own vector field and RK4 step, with the
+hard statuses replaced by smooth terms so that gradients carry information:
+
+- progress: the final distance to the target, `d(T) / d0`;
+- time: the mean of `d(t) / d0` over the episode (reaching sooner lowers it);
+- clearance: a softplus barrier `s * softplus((margin - c) / s)` on the clearance
+  `c` to the nearest obstacle and to the walls, averaged over the episode.
+
+An episode stops contributing once it enters the target disk or its clearance
+goes negative (what the evaluator calls REACHED and COLLIDED / OUT_OF_BOUNDS).
+Backpropagation is truncated to windows of `window` steps (the state is cut from
+the graph at window starts) and each step is rematerialised in the backward
+pass (`jax.checkpoint`), so memory does not grow with the horizon beyond the
+scan's carries. Gradients are clipped by global norm before the optax update.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxnav.config import SimConfig
+from jaxnav.errors import JaxnavError
+from jaxnav.robots import PointMass, Scene, vector_field
+from jaxnav.solver import RK4, rk_step
+from jaxnav.workspace import WorkspaceConfig, sample_workspaces
+
+
+@dataclasses.dataclass(frozen=True)
+class FinetuneConfig:
+    """Settings of `finetune`.
+
+    Attributes:
+        iterations: optimiser steps.
+        batch: random workspaces per step (fresh ones every step).
+        steps: RK4 steps of each training episode (the horizon is `steps * cfg.dt`).
+        window: truncated-backpropagation window, in steps.
+        lr: Adam learning rate.
+        clip_norm: global gradient-norm clip.
+        w_progress, w_time, w_clearance: weights of the three loss terms.
+        margin: clearance below which the barrier acts, length.
+        softness: the barrier's softplus width, length.
+        remat: rematerialise each step in the backward pass.
+    """
+
+    iterations: int = 150
+    batch: int = 128
+    steps: int = 800
+    window: int = 100
+    lr: float = 3e-4
+    clip_norm: float = 1.0
+    w_progress: float = 1.0
+    w_time: float = 0.5
+    w_clearance: float = 4.0
+    margin: float = 0.5
+    softness: float = 0.1
+    remat: bool = True
+
+    def check(self) -> None:
+        for name in ("iterations", "batch", "steps", "window"):
+            if int(getattr(self, name)) < 1:
+                raise JaxnavError(f"{name}: need an integer >= 1, got {getattr(self, name)}")
+        for name in ("lr", "clip_norm", "softness"):
+            if not float(getattr(self, name)) > 0:
+                raise JaxnavError(f"{name}: must be positive, got {getattr(self, name)}")
+
+
+def _barrier(c, margin, softness):
+    return softness * jax.nn.softplus((margin - c) / softness)
+
+
+def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None) -> jax.Array:
+    """The smooth loss of one training episode (no batch axis).
+
+    Args:
+        ws1: one workspace's six arrays (start, target, centers, radii, mask, size).
+        controller: the controller being tuned (a pytree).
+        cfg: `SimConfig` (`dt`, `v0`, `d_max`, radii).
+        fc: `FinetuneConfig` (its static ints set the horizon and window).
+        robot: None (point mass) or `RPArm`.
+
+    Returns:
+        A scalar: `w_progress * d(T)/d0 + w_time * mean d/d0 + w_clearance * mean barrier`.
+    """
+    robot = PointMass() if robot is None else robot
+    start, target, centers, radii, mask, size = ws1
+    dtype = start.dtype
+    centers, radii, mask = robot.obstacles(centers, radii, mask)
+    d0 = jnp.linalg.norm(target - start)
+    scene = Scene(target=target, centers=centers, radii=radii, mask=mask, size=size,
+                  v0=jnp.asarray(cfg.v0, dtype), d0=d0, d_max=jnp.asarray(cfg.d_max, dtype),
+                  robot_radius=jnp.asarray(cfg.robot_radius, dtype))
+    f = vector_field(robot, controller, scene)
+    dt = jnp.asarray(cfg.dt, dtype)
+    rT = jnp.asarray(cfg.target_radius, dtype)
+    rt = scene.robot_radius
+
+    def step(carry, i):
+        y, alive, d_last = carry
+        y = jnp.where(i % fc.window == 0, jax.lax.stop_gradient(y), y)
+        y1 = rk_step(RK4, lambda s: f(s)[0], y, dt)
+        _, aux = f(y1)
+        wall = jnp.min(jnp.concatenate([aux.pos - rt, size - aux.pos - rt]))
+        clear = jnp.minimum(aux.R, wall)
+        barrier = _barrier(clear, fc.margin, fc.softness)
+        ratio = aux.d / d0
+        y = jnp.where(alive, y1, y)
+        d_last = jnp.where(alive, ratio, d_last)
+        term = jnp.where(alive, fc.w_time * ratio + fc.w_clearance * barrier, 0.0)
+        alive = alive & (aux.d > rT) & (clear > 0)
+        return (y, alive, d_last), term
+
+    body = jax.checkpoint(step) if fc.remat else step
+    init = (robot.init_state(start), jnp.ones((), bool), jnp.ones((), dtype))
+    (_, _, d_last), terms = jax.lax.scan(body, init, jnp.arange(fc.steps))
+    return fc.w_progress * d_last + jnp.sum(terms) / fc.steps
+
+
+def batch_loss(controller, ws: tuple, cfg: SimConfig, fc: FinetuneConfig, robot=None) -> jax.Array:
+    """Mean `episode_loss` over a batch of workspaces (tuple of `[B, ...]` arrays)."""
+    return jnp.mean(jax.vmap(lambda w: episode_loss(w, controller, cfg, fc, robot))(ws))
+
+
+def finetune(
+    controller,
+    key: jax.Array,
+    *,
+    cfg: SimConfig | None = None,
+    ws_config: WorkspaceConfig | None = None,
+    fc: FinetuneConfig | None = None,
+    robot=None,
+    trainable=None,
+    progress: bool = True,
+):
+    """Optimises a controller's parameters through differentiable rollouts.
+
+    Args:
+        controller: the starting controller, e.g. an imitation-trained `MLPController`.
+        key: randomness for the training workspaces (fresh ones every iteration).
+        cfg: `SimConfig` of the training episodes.
+        ws_config: how training workspaces are drawn.
+        fc: `FinetuneConfig`.
+        robot: None (point mass) or `RPArm`.
+        trainable: `controller -> pytree of bools` marking the leaves to tune; by
+            default the network weights and biases of an `MLPController` (input
+            scalings and `eps_max` stay fixed), else every float leaf.
+        progress: print a line every few iterations to stderr.
+
+    Returns:
+        `(tuned_controller, history)`, history a dict of lists `loss`, `grad_norm`, `seconds`.
+    """
+    cfg = cfg or SimConfig()
+    ws_config = ws_config or WorkspaceConfig()
+    fc = fc or FinetuneConfig()
+    fc.check()
+    cfg.validate()
+    labels = jax.tree.map(lambda m: "train" if m else "freeze", (trainable or default_trainable)(controller))
+    opt = optax.chain(
+        optax.clip_by_global_norm(fc.clip_norm),
+        # A callable, since optax would call a controller (which is callable) given as labels.
+        optax.multi_transform({"train": optax.adam(fc.lr), "freeze": optax.set_to_zero()}, lambda _: labels),
+    )
+    # Strongly typed array leaves, so the first update does not change the signature and recompile.
+    controller = jax.tree.map(jnp.asarray, controller)
+    state = opt.init(controller)
+
+    @jax.jit
+    def update(ctl, state, ws):
+        loss, grads = jax.value_and_grad(batch_loss)(ctl, ws, cfg, fc, robot)
+        gnorm = optax.global_norm(grads)
+        updates, state = opt.update(grads, state, ctl)
+        return optax.apply_updates(ctl, updates), state, loss, gnorm
+
+    history = {"loss": [], "grad_norm": [], "seconds": []}
+    arm = robot if hasattr(robot, "r1") else None
+    t0 = time.perf_counter()
+    for it in range(fc.iterations):
+        ws = sample_workspaces(jax.random.fold_in(key, it), fc.batch, ws_config, arm=arm)
+        controller, state, loss, gnorm = update(controller, state, tuple(ws))
+        loss, gnorm = float(loss), float(gnorm)
+        if not np.isfinite(loss):
+            raise JaxnavError(f"finetune: the loss became non-finite at iteration {it}; lower lr")
+        history["loss"].append(loss)
+        history["grad_norm"].append(gnorm)
+        history["seconds"].append(time.perf_counter() - t0)
+        if progress and (it % max(1, fc.iterations // 20) == 0 or it == fc.iterations - 1):
+            print(f"finetune: iteration {it + 1}/{fc.iterations}, loss {loss:.4f}, |grad| {gnorm:.3g}, "
+                  f"{time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    return controller, history
+
+
+def default_trainable(controller):
+    """Network weights and biases for an `MLPController`; every inexact leaf otherwise."""
+    if hasattr(controller, "ann1") and hasattr(controller, "ann2"):
+        def net_mask(net):
+            return type(net)(layers=[(True, True) for _ in net.layers], offset=False, scale=False)
+
+        fields = {f.name: False for f in dataclasses.fields(controller) if f.name not in ("ann1", "ann2")
+                  and not f.metadata.get("static")}
+        return dataclasses.replace(controller, ann1=net_mask(controller.ann1), ann2=net_mask(controller.ann2),
+                                   **fields)
+    return jax.tree.map(lambda x: jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact), controller)
+
+
+def plot_history(history: dict, path=None, title: str = "fine-tuning"):
+    """Loss and gradient norm against iteration."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from jaxnav.io import save_figure
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
+    it = np.arange(1, len(history["loss"]) + 1)
+    a.plot(it, history["loss"], lw=1)
+    if len(it) >= 10:
+        k = max(3, len(it) // 20)
+        a.plot(it[k - 1:], np.convolve(history["loss"], np.ones(k) / k, mode="valid"), lw=2, label=f"mean of {k}")
+        a.legend()
+    a.set_xlabel("iteration")
+    a.set_ylabel("loss")
+    a.set_title(title)
+    b.semilogy(it, history["grad_norm"], lw=1)
+    b.set_xlabel("iteration")
+    b.set_ylabel("gradient norm (before clipping)")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    if path is not None:
+        save_figure(fig, path)
+    return fig
+

@@ -1,0 +1,87 @@
+"""Fine-tuning through rollouts: gradients against finite differences, masking, truncation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxnav
+from jaxnav import finetune as ft
+from jaxnav.mlp import MLPController
+from jaxnav.nn import init_mlp, make_net
+
+
+def _mlp(seed=0, width=6, encoding="relative"):
+    k1, k2 = jax.random.split(jax.random.key(seed))
+    return MLPController(make_net(init_mlp(k1, (3, width, 1))), make_net(init_mlp(k2, (3, width, 1))),
+                         encoding=encoding)
+
+
+def _ws():
+    return jaxnav.make_workspaces(
+        [[3.0, 12.0], [4.0, 19.0]], [[27.0, 12.5], [28.5, 17.0]],
+        [[[12.0, 12.3], [20.0, 11.0]], [[15.0, 18.5], [22.0, 16.0]]], [[2.0, 1.5], [2.5, 1.5]],
+    )
+
+
+def test_gradient_matches_finite_differences_float64():
+    with jax.enable_x64(True):
+        ctl = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), _mlp())
+        ws = tuple(jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if x.dtype != bool else x, tuple(_ws())))
+        cfg = jaxnav.SimConfig(dt=0.1, steps=40, save_every=0)
+        fc = ft.FinetuneConfig(steps=40, window=40, margin=3.0, softness=0.5)
+        loss = lambda c: ft.batch_loss(c, ws, cfg, fc)  # noqa: E731
+        g = jax.grad(loss)(ctl)
+        leaves, treedef = jax.tree.flatten(ctl)
+        gl = jax.tree.leaves(g)
+        rng = np.random.default_rng(0)
+        checked = 0
+        for li in (0, 1, 4, 5):  # weights and biases of both layers of ANN1 and ANN2
+            leaf = np.asarray(leaves[li])
+            for _ in range(2):
+                idx = tuple(rng.integers(0, s) for s in leaf.shape)
+                h = 1e-6
+                plus, minus = leaf.copy(), leaf.copy()
+                plus[idx] += h
+                minus[idx] -= h
+                lp = loss(jax.tree.unflatten(treedef, leaves[:li] + [jnp.asarray(plus)] + leaves[li + 1:]))
+                lm = loss(jax.tree.unflatten(treedef, leaves[:li] + [jnp.asarray(minus)] + leaves[li + 1:]))
+                fd = (lp - lm) / (2 * h)
+                np.testing.assert_allclose(np.asarray(gl[li])[idx], fd, rtol=1e-5, atol=1e-9)
+                checked += 1
+        assert checked == 8
+        assert float(optax_norm(g)) > 0
+        # Rematerialisation changes memory, not the gradient.
+        g2 = jax.grad(lambda c: ft.batch_loss(c, ws, cfg, fc.__class__(**{**fc.__dict__, "remat": False})))(ctl)
+        for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g2)):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
+
+
+def optax_norm(tree):
+    return jnp.sqrt(sum(jnp.sum(x**2) for x in jax.tree.leaves(tree)))
+
+
+def test_truncated_window_changes_gradient_not_loss():
+    """Truncation cuts the graph at window starts: same forward value, a different (shorter-range) gradient."""
+    with jax.enable_x64(True):
+        ctl = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), _mlp())
+        ws = tuple(jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if x.dtype != bool else x, tuple(_ws())))
+        cfg = jaxnav.SimConfig(dt=0.1, steps=30, save_every=0)
+        out = {}
+        for window in (30, 5):
+            fc = ft.FinetuneConfig(steps=30, window=window, margin=3.0, softness=0.5)
+            out[window] = jax.value_and_grad(lambda c: ft.batch_loss(c, ws, cfg, fc))(ctl)
+        np.testing.assert_allclose(out[30][0], out[5][0], rtol=1e-13)
+        diff = max(float(np.abs(np.asarray(a - b)).max())
+                   for a, b in zip(jax.tree.leaves(out[30][1]), jax.tree.leaves(out[5][1])))
+        assert diff > 1e-6
+
+
+def test_finetune_updates_only_network_weights():
+    ctl = _mlp(1)
+    fc = ft.FinetuneConfig(iterations=3, batch=8, steps=60, window=20)
+    tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, progress=False)
+    assert len(hist["loss"]) == 3 and all(np.isfinite(hist["loss"]))
+    assert np.abs(np.asarray(tuned.ann1.layers[0][0] - ctl.ann1.layers[0][0])).max() > 0
+    np.testing.assert_array_equal(tuned.ann1.offset, ctl.ann1.offset)
+    np.testing.assert_array_equal(tuned.ann2.scale, ctl.ann2.scale)
+    assert float(tuned.eps_max) == float(np.float32(ctl.eps_max))
