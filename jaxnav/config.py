@@ -103,4 +103,8 @@ def horizon_steps(ws, cfg: SimConfig, factor: float = 3.0, multiple: int | None 
     t_star = float(np.max(obstacle_free_time(d0, float(cfg.v0), float(cfg.target_radius))))
     steps = max(1, math.ceil(factor * t_star / float(cfg.dt)))
     m = multiple if multiple is not None else (cfg.save_every or 1)
+    if int(m) < 1:
+        raise JaxnavError(f"multiple: need an integer >= 1, got {multiple!r}")
+    if not (math.isfinite(factor) and factor > 0):
+        raise JaxnavError(f"factor: need a positive horizon factor, got {factor!r}")
     return int(math.ceil(steps / m) * m)

@@ -8,6 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxnav.observe import FAR
 from jaxnav.status import Status
 
 # L = v^2/2 may rise by this fraction of L(0) between steps and still count as monotone:
@@ -60,6 +61,8 @@ class Episodes(NamedTuple):
                 "t_star",
             )
         }
+        # No obstacle at all (every slot masked): the clearance is infinite, not the FAR placeholder.
+        a["min_clearance"] = np.where(a["min_clearance"] >= FAR / 2, np.inf, a["min_clearance"])
         reached = a["status"] == Status.REACHED
         with np.errstate(divide="ignore", invalid="ignore"):
             a["time_ratio"] = np.where(reached, a["time"] / a["t_star"], np.nan)

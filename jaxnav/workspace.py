@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 from typing import NamedTuple
 
 import jax
@@ -174,7 +175,11 @@ def make_workspaces(
         radii = np.full((b, 1), PAD_RADIUS)
         mask = np.zeros((b, 1), bool)
 
-    dtype = dtype or jnp.zeros(()).dtype
+    dtype = jnp.dtype(dtype or jnp.zeros(()).dtype)
+    if dtype == jnp.float16:
+        raise JaxnavError("dtype: float16 cannot hold the workspace padding; use float32, float64 or bfloat16")
+    if not jnp.issubdtype(dtype, jnp.floating):
+        raise JaxnavError(f"dtype: need a floating dtype, got {dtype}")
     return Workspace(
         start=jnp.asarray(start, dtype),
         target=jnp.asarray(target, dtype),
@@ -364,6 +369,24 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None 
 
 _sample_round_jit = jax.jit(_sample_round, static_argnums=(1, 2, 3))
 
+# Workspaces are drawn in blocks of this many, block `j` from `fold_in(key, j)`: one
+# compilation serves every `n`, and `sample_workspaces(key, n)` is a prefix of any larger draw.
+SAMPLE_BLOCK = 4096
+
+
+def _sample_block(key: jax.Array, c: WorkspaceConfig, arm_t) -> list:
+    arrays, ok = _sample_round_jit(jax.random.fold_in(key, 0), SAMPLE_BLOCK, c, arm_t)
+    arrays = list(arrays)
+    for r in range(1, c.max_rounds):
+        bad = ~ok
+        if not bool(bad.any()):
+            break
+        redo, ok_r = _sample_round_jit(jax.random.fold_in(key, r), SAMPLE_BLOCK, c, arm_t)
+        take = bad & ok_r
+        arrays = [jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b_, a) for a, b_ in zip(arrays, redo)]
+        ok = ok | ok_r
+    return arrays, ok
+
 
 def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, arm=None) -> Workspace:
     """Draws `n` random workspaces, vectorised in JAX.
@@ -371,7 +394,9 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
     Obstacles are placed slot by slot, each from `config.candidates` uniform draws
     (the first that keeps the gap wins); start and target likewise. Workspaces for
     which no candidate fitted are redrawn with fresh keys, at most
-    `config.max_rounds` times. The result depends only on `key`, `n` and `config`.
+    `config.max_rounds` times. The draw is made in blocks of `SAMPLE_BLOCK`
+    workspaces, so the result depends only on `key` and `config`, and the first
+    `n` workspaces of a larger draw with the same key are the same.
 
     Args:
         key: a `jax.random.key`.
@@ -392,31 +417,34 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
     """
     c = config or WorkspaceConfig()
     c.check()
-    n = int(n)
+    try:
+        n = operator.index(n)
+    except TypeError:
+        raise JaxnavError(f"n: need an integer number of workspaces, got {n!r}") from None
     if n < 1:
         raise JaxnavError(f"n: need at least one workspace, got {n}")
     arm_t = None
     if arm is not None:
         validate_arm_params(arm.r1, arm.r_max, arm.base)
         arm_t = (float(arm.r1), float(arm.r_max), float(arm.base[0]), float(arm.base[1]))
-    arrays, ok = _sample_round_jit(jax.random.fold_in(key, 0), n, c, arm_t)
-    arrays = list(arrays)
-    for r in range(1, c.max_rounds):
-        bad = ~ok
-        if not bool(bad.any()):
+    blocks, n_bad = [], 0
+    for j in range(-(-n // SAMPLE_BLOCK)):
+        arrays, ok = _sample_block(jax.random.fold_in(key, j), c, arm_t)
+        take = min(SAMPLE_BLOCK, n - j * SAMPLE_BLOCK)
+        n_bad += int((~ok[:take]).sum())
+        blocks.append([a[:take] for a in arrays])
+        if n_bad:
             break
-        redo, ok_r = _sample_round_jit(jax.random.fold_in(key, r), n, c, arm_t)
-        take = bad & ok_r
-        arrays = [jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b_, a) for a, b_ in zip(arrays, redo)]
-        ok = ok | ok_r
-    n_bad = int((~ok).sum())
     if n_bad:
         raise JaxnavError(
-            f"sample_workspaces: {n_bad} of {n} workspaces could not be drawn after "
+            f"sample_workspaces: {n_bad} workspaces could not be drawn after "
             f"{c.max_rounds} rounds of {c.candidates} candidates; the request is too dense "
-            f"(fewer or smaller obstacles, a smaller gap or clearance, or a shorter min_start_target)"
+            f"(fewer or smaller obstacles, a smaller gap or clearance, or a shorter min_start_target"
+            + (", or targets and starts that fit the arm's reach" if arm is not None else "")
+            + ")"
         )
-    start, target, centers, radii, mask = arrays
+    start, target, centers, radii, mask = (jnp.concatenate(parts) if len(parts) > 1 else parts[0]
+                                           for parts in zip(*blocks))
     dtype = jnp.zeros(()).dtype
     size = jnp.broadcast_to(jnp.asarray(c.size, dtype), (n, 2))
     return Workspace(start.astype(dtype), target.astype(dtype), centers.astype(dtype), radii.astype(dtype), mask, size)
