@@ -117,8 +117,12 @@ def test_path_length_ratio_is_one(straight, free_ws, cfg):
     np.testing.assert_allclose(ratio, 1.0, atol=1e-5)
 
 
-def test_evaluate_obstacle_free_summary(free_ws, cfg):
+def test_evaluate_obstacle_free_summary(free_ws, cfg, straight):
     s = jaxnav.evaluate(free_ws, jaxnav.StraightController(), cfg)
+    # Every episode ends long before the horizon, so evaluate's early exit is taken: same results.
+    assert float(np.max(np.asarray(straight.time))) < 0.5 * cfg.steps * float(cfg.dt)
+    for name in ("status", "time", "path_length", "final_distance", "max_lyapunov_rise"):
+        np.testing.assert_array_equal(getattr(s.episodes, name), np.asarray(getattr(straight, name)))
     assert s.n == 4 and s.success_rate == 1.0
     np.testing.assert_allclose(s.episodes.path_length_ratio, 1.0, atol=1e-5)
     np.testing.assert_allclose(s.episodes.time_ratio, 1.0, atol=1e-5)

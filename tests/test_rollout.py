@@ -61,8 +61,11 @@ def test_same_inputs_give_identical_bits(sampled_ws, cfg, teacher_out):
 
 
 def test_different_workspaces_give_different_rollouts(cfg, teacher_out):
-    other = jaxnav.sample_workspaces(jax.random.key(7), 8, jaxnav.WorkspaceConfig(
-        n_obstacles=(0, 4), radius_range=(1.0, 2.5), min_start_target=8.0, target_radius=1.0))
+    other = jaxnav.sample_workspaces(
+        jax.random.key(7),
+        8,
+        jaxnav.WorkspaceConfig(n_obstacles=(0, 4), radius_range=(1.0, 2.5), min_start_target=8.0, target_radius=1.0),
+    )
     out = jaxnav.rollout(other, jaxnav.TeacherController(), cfg)
     assert not np.array_equal(np.asarray(out.positions), np.asarray(teacher_out.positions))
 
@@ -100,27 +103,27 @@ def test_saved_instants_and_freezing(sampled_ws, cfg, teacher_out):
     assert np.all(np.asarray(out.time)[reached] <= cfg.steps * cfg.dt)
 
 
-def test_save_every_zero_keeps_start_and_end(free_ws, cfg):
-    out = jaxnav.rollout(free_ws, jaxnav.StraightController(), cfg.replace(save_every=0))
-    assert out.positions.shape == (4, 2, 2)
-    np.testing.assert_allclose(np.asarray(out.times), [0.0, cfg.steps * cfg.dt], rtol=1e-6)
-
-
 def test_timeout_when_steps_are_too_short(free_ws, cfg):
-    short = cfg.replace(steps=200, save_every=20)  # 10 s, well below every t*
+    short = cfg.replace(steps=200, save_every=0)  # 10 s, well below every t*; keep only start and end
     out = jaxnav.rollout(free_ws, jaxnav.StraightController(), short)
     assert np.all(np.asarray(out.t_star) > 10.0)
     np.testing.assert_array_equal(np.asarray(out.status), S.TIMEOUT)
     np.testing.assert_allclose(np.asarray(out.time), 200 * cfg.dt, rtol=1e-6)
-    assert np.all(np.asarray(out.final_distance) > cfg.target_radius)
-    s = jaxnav.evaluate(free_ws, jaxnav.StraightController(), short)
-    assert s.timeout_rate == 1.0 and s.success_rate == 0.0
-    assert s.time_ratio_median is not None and math.isnan(s.time_ratio_median)
+    final = np.asarray(out.final_distance)
+    assert np.all(final > cfg.target_radius)
+    # save_every = 0: S = 2, the start and the end.
+    assert out.positions.shape == (4, 2, 2)
+    np.testing.assert_allclose(np.asarray(out.times), [0.0, 200 * cfg.dt], rtol=1e-6)
+    end = np.linalg.norm(np.asarray(out.positions[:, 1]) - np.asarray(free_ws.target), axis=-1)
+    np.testing.assert_allclose(end, final, rtol=1e-5)
+    s = jaxnav.summarize(jaxnav.Episodes.from_arrays(out._asdict(), float(cfg.target_radius)))
+    assert s.timeout_rate == 1.0 and s.success_rate == 0.0 and math.isnan(s.time_ratio_median)
     # horizon_steps sizes a horizon from t* instead: factor 1.5 covers every episode.
+    t_star = float(np.max(np.asarray(out.t_star)))
     steps = jaxnav.horizon_steps(free_ws, cfg, factor=1.5)
     assert steps % cfg.save_every == 0
-    assert steps * cfg.dt >= 1.5 * float(np.max(np.asarray(out.t_star))) - 1e-6
-    assert (steps - cfg.save_every) * cfg.dt < 1.5 * float(np.max(np.asarray(out.t_star)))
+    assert steps * cfg.dt >= 1.5 * t_star - 1e-6
+    assert (steps - cfg.save_every) * cfg.dt < 1.5 * t_star
 
 
 @jax.tree_util.register_dataclass

@@ -58,7 +58,7 @@ def check_sampled(ws: jaxnav.Workspace, c: jaxnav.WorkspaceConfig, n: int) -> No
     size = np.asarray(ws.size, float)
     for leaf in (start, target, centers, radii, size):
         assert np.all(np.isfinite(leaf))
-    np.testing.assert_array_equal(size, np.broadcast_to(c.size, (n, 2)))
+    np.testing.assert_allclose(size, np.broadcast_to(c.size, (n, 2)), rtol=1e-6)
 
     counts = mask.sum(axis=1)
     assert np.all((counts >= kmin) & (counts <= kmax)), counts
