@@ -3,7 +3,16 @@
 Commands:
     jaxnav evaluate   Monte Carlo evaluation of a controller on sampled workspaces;
                       writes DIR/summary.json and DIR/episodes.npz, prints a table.
-    jaxnav plot       Fig. 7-style trajectories, speed and Lyapunov function to an image.
+                      --resume keeps finished chunks (a rerun skips them), --shares P
+                      draws the episodes of a P-process run, --distributed runs one
+                      process of a multi-process evaluation.
+    jaxnav plot       Fig. 7-style trajectories, speed and Lyapunov function to an image;
+                      with --robot arm, the Fig. 9-style arm figure (links, r(t), psi(t)).
+    jaxnav sweep      a grid of settings x controllers, compiled once per controller type
+                      and resumable; DIR/sweep.csv, sweep.json and plots.
+    jaxnav finetune   gradient fine-tuning of a saved MLP controller through differentiable
+                      rollouts, evaluated before and after on held-out workspaces.
+    (teach, train, record: the neural controller's commands, from `jaxnav.cli_nn`.)
 
 Bad arguments, and any `JaxnavError` from the library, print one line
 `jaxnav: error: <message>` on stderr and exit with status 2, no traceback.
@@ -11,7 +20,10 @@ Bad arguments, and any `JaxnavError` from the library, print one line
 Adding a command: write `_add_<name>(subparsers)` (which builds its parser and
 calls `set_defaults(func=_cmd_<name>)`) and `_cmd_<name>(args) -> int`, and list
 `_add_<name>` in `COMMANDS`. Shared option groups are the `_add_*_args`
-helpers; controllers come from `make_controller`, robots from `make_robot`.
+helpers; controllers come from `make_controller` (names in `CONTROLLERS`; add a
+branch there for a new one), robots from `make_robot`. Commands of other modules
+register through `EXTERNAL_COMMANDS`: each entry is a function
+`add_parsers(subparsers)` that adds its parsers the same way.
 """
 
 from __future__ import annotations
@@ -36,10 +48,15 @@ from jaxnav.errors import JaxnavError
 from jaxnav.evaluate import evaluate
 from jaxnav.integrate import rollout
 from jaxnav.robots import PointMass, RPArm
-from jaxnav.workspace import WorkspaceConfig, sample_workspaces
+from jaxnav.workspace import WorkspaceConfig, sample_shares, sample_workspaces
+
+try:  # the neural controller's commands; the rest of the CLI works without them
+    from jaxnav import cli_nn
+except ImportError:  # pragma: no cover - only while that module is missing
+    cli_nn = None
 
 PROG = "jaxnav"
-CONTROLLERS = ("teacher", "apf")
+CONTROLLERS = ("teacher", "apf", "mlp")
 ROBOTS = ("point", "arm")
 _SIM = SimConfig()
 _WS = WorkspaceConfig()
@@ -164,18 +181,81 @@ def _controller_list(text: str) -> list[str]:
     return names
 
 
+def _list_of(parse, what: str):
+    """`A,B,...`: comma-separated values, each checked by `parse`, none twice (grid axes)."""
+
+    def parse_list(text: str) -> list:
+        items = [t.strip() for t in text.split(",")]
+        if any(t == "" for t in items):
+            raise argparse.ArgumentTypeError(f"expected comma-separated {what}, got {text!r}")
+        values = []
+        for t in items:
+            try:
+                values.append(parse(t))
+            except argparse.ArgumentTypeError as e:
+                raise argparse.ArgumentTypeError(f"{t!r} in {text!r}: {e}") from None
+        if len(set(values)) != len(values):
+            raise argparse.ArgumentTypeError(f"a value is given twice in {text!r}")
+        return values
+
+    return parse_list
+
+
+def _host_port(text: str) -> str:
+    """`HOST:PORT` with a port in 1..65535."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return text
+
+
 # ----------------------------------------------------------------------------- factories
 
 
+def load_params(path):
+    """The `MLPController` saved in `path` (by `jaxnav train`, `jaxnav finetune` or `netfile.save_mlp`)."""
+    if cli_nn is not None and hasattr(cli_nn, "load_mlp_controller"):
+        return cli_nn.load_mlp_controller(path)
+    from jaxnav.netfile import load_mlp
+
+    return load_mlp(path)[0]
+
+
 def make_controller(args, name: str | None = None):
-    """The controller called `name` (default `args.controller`), configured from `args`."""
+    """The controller called `name` (default `args.controller`), configured from `args`.
+
+    `teacher` and `apf` take `--eps-max`; `mlp` loads `--params FILE` (and takes
+    `--eps-max` too, overriding the saved one). A new controller is one more branch here
+    and one more name in `CONTROLLERS`.
+    """
     name = name or args.controller
     eps = {} if getattr(args, "eps_max", None) is None else dict(eps_max=args.eps_max)
     if name == "teacher":
         return TeacherController(**eps)
     if name == "apf":
         return APFController(**eps)
+    if name == "mlp":
+        path = getattr(args, "params", None)
+        if path is None:
+            raise JaxnavError("--controller mlp: needs --params FILE, a network saved by jaxnav train")
+        ctl = load_params(path)
+        return strong_leaves(ctl.replace(**eps) if eps else ctl)
     raise JaxnavError(f"--controller: unknown controller {name!r} (choose from {', '.join(CONTROLLERS)})")
+
+
+def strong_leaves(tree):
+    """`tree` with every leaf a strongly typed JAX array. A Python float leaf (a loaded
+    `eps_max`, say) is weakly typed, so the same controller after `finetune` (or any array
+    arithmetic) would have another signature and compile its kernels again."""
+    import jax.numpy as jnp
+
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), tree)
+
+
+def _check_params(args, names) -> None:
+    """`--params` belongs to the mlp controller: refuse it when no mlp controller is run."""
+    if getattr(args, "params", None) is not None and "mlp" not in names:
+        raise JaxnavError("--params: goes with the mlp controller (--controller mlp)")
 
 
 def make_robot(args):
@@ -219,16 +299,25 @@ def make_workspace_config(args) -> WorkspaceConfig:
     return wcfg
 
 
-def sample(args, robot, wcfg: WorkspaceConfig):
-    """`args.n` workspaces from `jax.random.key(args.seed)`, reachable by the arm if `robot` is one."""
+def _arm_hint(arm) -> str:
+    return f"start and target must also lie in the arm's reach, {arm.r1:g} < |x - base| < {arm.r1 + arm.r_max:g}"
+
+
+def sample(args, robot, wcfg: WorkspaceConfig, *, shares: int = 1, key=None):
+    """`args.n` workspaces from `jax.random.key(args.seed)` (or `key`), reachable by the arm if
+    `robot` is one; with `shares = P`, drawn as the P parts of a P-process run (`sample_shares`)."""
     arm = robot if isinstance(robot, RPArm) else None
+    key = jax.random.key(args.seed) if key is None else key
     try:
-        return sample_workspaces(jax.random.key(args.seed), args.n, wcfg, arm=arm)
+        if shares > 1:
+            if args.n % shares:
+                raise JaxnavError(f"--shares: {shares} does not divide --n {args.n}")
+            return sample_shares(key, args.n, wcfg, shares=shares, arm=arm)
+        return sample_workspaces(key, args.n, wcfg, arm=arm)
     except JaxnavError as e:
-        if arm is None:
+        if arm is None or str(e).startswith("--shares"):
             raise
-        hint = f"start and target must also lie in the arm's reach, {arm.r1:g} < |x - base| < {arm.r1 + arm.r_max:g}"
-        raise JaxnavError(f"{e}; with --robot arm, {hint}") from None
+        raise JaxnavError(f"{e}; with --robot arm, {_arm_hint(arm)}") from None
 
 
 def choose_steps(args, ws, cfg: SimConfig) -> SimConfig:
@@ -247,6 +336,16 @@ def choose_steps(args, ws, cfg: SimConfig) -> SimConfig:
 
 
 # ----------------------------------------------------------------------------- shared options
+
+
+def _add_params_arg(p) -> None:
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="network file of the mlp controller (from jaxnav train or jaxnav finetune)",
+    )
 
 
 def _add_controller_args(p, *, several: bool = False) -> None:
@@ -273,17 +372,21 @@ def _add_controller_args(p, *, several: bool = False) -> None:
         metavar="E",
         help="largest turn angle, radians, in [0, pi/2] (default the controller's, pi/2)",
     )
+    _add_params_arg(p)
 
 
-def _add_sim_args(p) -> None:
+def _add_sim_args(p, *, grid: bool = False, steps: bool = True) -> None:
+    """The simulation options. With `grid`, --dt, --v0 and --d-max take comma-separated
+    lists (sweep axes; None when not given); without `steps`, --steps is left out."""
     g = p.add_argument_group("simulation")
-    g.add_argument(
-        "--steps",
-        type=_int_at_least(1),
-        default=None,
-        metavar="T",
-        help="RK4 steps (default: sized from the obstacle-free time t*, see --horizon-factor)",
-    )
+    if steps:
+        g.add_argument(
+            "--steps",
+            type=_int_at_least(1),
+            default=None,
+            metavar="T",
+            help="RK4 steps (default: sized from the obstacle-free time t*, see --horizon-factor)",
+        )
     g.add_argument(
         "--horizon-factor",
         type=_positive,
@@ -291,21 +394,22 @@ def _add_sim_args(p) -> None:
         metavar="F",
         help="without --steps, the horizon is F times the slowest t* (default 3)",
     )
-    g.add_argument("--dt", type=_positive, default=_SIM.dt, metavar="DT", help=f"RK4 step, s (default {_SIM.dt:g})")
-    g.add_argument(
-        "--v0",
-        type=_positive,
-        default=_SIM.v0,
-        metavar="V",
-        help=f"initial speed |v0| of eq. (2) (default {_SIM.v0:g})",
-    )
-    g.add_argument(
-        "--d-max",
-        type=_non_negative,
-        default=_SIM.d_max,
-        metavar="D",
-        help=f"clearance below which the robot turns, Rule 2 (default {_SIM.d_max:g})",
-    )
+    swept = " (comma-separated values are swept; default {:g}, not swept)"
+    for flag, parse, default, metavar, text in (
+        ("--dt", _positive, _SIM.dt, "DT", "RK4 step, s"),
+        ("--v0", _positive, _SIM.v0, "V", "initial speed |v0| of eq. (2)"),
+        ("--d-max", _non_negative, _SIM.d_max, "D", "clearance below which the robot turns, Rule 2"),
+    ):
+        if grid:
+            g.add_argument(
+                flag,
+                type=_list_of(parse, "numbers"),
+                default=None,
+                metavar=f"{metavar}[,{metavar}...]",
+                help=text + swept.format(default),
+            )
+        else:
+            g.add_argument(flag, type=parse, default=default, metavar=metavar, help=f"{text} (default {default:g})")
     g.add_argument(
         "--robot-radius",
         type=_non_negative,
@@ -348,10 +452,10 @@ def _add_sampling_args(p, *, seed_default, n_default, n_help: str = "") -> None:
     )
 
 
-def _add_robot_args(p) -> None:
+def _add_robot_args(p, *, default: str | None = "point", robot_help: str = "point mass (default) or RP arm") -> None:
     arm = RPArm()
     g = p.add_argument_group("robot")
-    g.add_argument("--robot", choices=ROBOTS, default="point", help="point mass (default) or RP arm")
+    g.add_argument("--robot", choices=ROBOTS, default=default, help=robot_help)
     g.add_argument("--r1", type=_positive, default=arm.r1, help=f"arm: revolute link length (default {arm.r1:g})")
     g.add_argument("--r-max", type=_positive, default=arm.r_max, help=f"arm: prismatic stroke (default {arm.r_max:g})")
     g.add_argument(
@@ -366,27 +470,61 @@ def _add_robot_args(p) -> None:
 # ----------------------------------------------------------------------------- evaluate
 
 
+def _add_chunk_arg(p, default: int = 8192) -> None:
+    p.add_argument(
+        "--chunk-size",
+        type=_int_at_least(1),
+        default=default,
+        metavar="C",
+        help=f"episodes per compiled call (default {default})",
+    )
+
+
 def _add_evaluate(subparsers) -> None:
     p = subparsers.add_parser(
         "evaluate",
         help="Monte Carlo evaluation on sampled workspaces",
         description="Samples N workspaces from jax.random.key(S), runs every episode to its end and writes\n"
         "DIR/summary.json (summary fields, settings, versions) and DIR/episodes.npz (per-episode\n"
-        "arrays and the workspaces), both atomically, then prints a table.",
-        epilog="example:\n  jaxnav evaluate --controller teacher --n 10000 --obstacles 4:10 --seed 0 --out runs/t",
+        "arrays and the workspaces), both atomically, then prints a table.\n\n"
+        "Scale-out:\n"
+        "  --resume       keep every finished chunk in DIR/run; a rerun with the same arguments\n"
+        "                 (after a crash, say) skips the finished chunks and gives the same files.\n"
+        "  --shares P     draw the N episodes as P parts, part p from fold_in(key, p): exactly the\n"
+        "                 episodes of a P-process --distributed run, in one process.\n"
+        "  --distributed  run as one process of a multi-process evaluation: start one process per\n"
+        "                 host (or per core group), all with the same arguments and --coordinator\n"
+        "                 (HOST:PORT of process 0), --num-processes P, each its own --process-id.\n"
+        "                 Each process draws and runs its share (N/P episodes), the per-episode\n"
+        "                 results are gathered; every process prints the table, process 0 writes\n"
+        "                 the files. Under SLURM and other launchers JAX detects, the three\n"
+        "                 may be left out. The summary equals that of --shares P (take a\n"
+        "                 --chunk-size that divides N/P, so that both compile the same shapes).",
+        epilog="examples:\n  jaxnav evaluate --controller teacher --n 10000 --obstacles 4:10 --seed 0 --out runs/t\n"
+        "  jaxnav evaluate --n 100000 --chunk-size 4096 --resume --out runs/big\n"
+        "  jaxnav evaluate --n 4096 --distributed --coordinator 10.0.0.1:7777 --num-processes 2 "
+        "--process-id 0 --out runs/d\n"
+        "  jaxnav evaluate --controller mlp --params net.npz --n 1000 --out runs/mlp",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _add_controller_args(p)
     _add_sampling_args(p, seed_default=0, n_default=1000)
     _add_sim_args(p)
     _add_robot_args(p)
-    p.add_argument(
-        "--chunk-size",
+    _add_chunk_arg(p)
+    g = p.add_argument_group("scale-out")
+    g.add_argument("--resume", action="store_true", help="keep finished chunks in DIR/run; a rerun skips them")
+    g.add_argument(
+        "--shares",
         type=_int_at_least(1),
-        default=8192,
-        metavar="C",
-        help="episodes per compiled call (default 8192)",
+        default=1,
+        metavar="P",
+        help="sample the episodes of a P-process run (P must divide --n; default 1)",
     )
+    g.add_argument("--distributed", action="store_true", help="one process of a multi-process evaluation")
+    g.add_argument("--coordinator", type=_host_port, default=None, metavar="HOST:PORT", help="process 0's address")
+    g.add_argument("--num-processes", type=_int_at_least(1), default=None, metavar="P", help="number of processes")
+    g.add_argument("--process-id", type=_int_at_least(0), default=None, metavar="I", help="this process, 0..P-1")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress or information on stderr")
     p.set_defaults(func=_cmd_evaluate)
@@ -432,20 +570,139 @@ def _make_out_dir(path: Path) -> Path:
     return path
 
 
+def _check_scale_out(args) -> None:
+    """Rejects inconsistent scale-out flags, before anything (JAX included) is started."""
+    dist = (args.coordinator, args.num_processes, args.process_id)
+    if not args.distributed:
+        if any(v is not None for v in dist):
+            raise JaxnavError("--coordinator, --num-processes and --process-id go with --distributed")
+        return
+    if args.resume:
+        raise JaxnavError("--resume: not supported with --distributed")
+    if args.shares != 1:
+        raise JaxnavError("--shares: not with --distributed, whose processes draw their own shares")
+    given = [v is not None for v in dist]
+    if any(given) and not all(given):
+        raise JaxnavError(
+            "--distributed: give all of --coordinator, --num-processes and --process-id, or none of them "
+            "(for a launcher that JAX detects)"
+        )
+    if all(given) and args.process_id >= args.num_processes:
+        raise JaxnavError(f"--process-id: {args.process_id} is not below --num-processes {args.num_processes}")
+    if args.num_processes and args.n % args.num_processes:
+        raise JaxnavError(f"--n: {args.n} episodes do not split evenly over {args.num_processes} processes")
+
+
 def _cmd_evaluate(args) -> int:
+    _check_scale_out(args)
+    _check_params(args, [args.controller])
     out_dir = _check_out_dir(args.out)
+    if args.distributed:  # before any other JAX call (loading --params included)
+        from jaxnav import distributed
+
+        distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     controller, robot = make_controller(args), make_robot(args)
     cfg, wcfg = make_sim_config(args), make_workspace_config(args)
-    ws = sample(args, robot, wcfg)
+    if args.distributed:
+        return _evaluate_distributed(args, out_dir, controller, robot, cfg, wcfg)
+    ws = sample(args, robot, wcfg, shares=args.shares)
     cfg = choose_steps(args, ws, cfg)
     t0 = time.perf_counter()
-    summary = evaluate(ws, controller, cfg, robot, chunk_size=args.chunk_size, progress=not args.quiet)
-    elapsed = time.perf_counter() - t0
+    progress = not args.quiet
+    if args.resume:
+        from jaxnav.resume import evaluate_resumable
 
+        run_dir = _make_out_dir(out_dir) / "run"
+        done = len(list((run_dir / "chunks").glob("chunk_*.npz"))) if (run_dir / "chunks").is_dir() else 0
+        summary = evaluate_resumable(
+            ws, controller, cfg, robot, run_dir=run_dir, chunk_size=args.chunk_size, progress=progress
+        )
+        _info(args, f"resume: {done} finished chunk file{'s' * (done != 1)} found in {run_dir} were skipped")
+    else:
+        summary = evaluate(ws, controller, cfg, robot, chunk_size=args.chunk_size, progress=progress)
+    elapsed = time.perf_counter() - t0
+    how = f", {args.shares} shares" if args.shares > 1 else ""
+    _write_evaluation(args, out_dir, summary, ws, cfg, wcfg, controller, robot, elapsed, how)
+    return 0
+
+
+def _evaluate_distributed(args, out_dir: Path, controller, robot, cfg: SimConfig, wcfg: WorkspaceConfig) -> int:
+    """One process of `evaluate --distributed`: its share, the gathered summary, files from process 0."""
+    from jaxnav import distributed
+    from jaxnav.evaluate import Progress
+
+    pid, count = jax.process_index(), jax.process_count()
+    if args.n % count:
+        raise JaxnavError(f"--n: {args.n} episodes do not split evenly over {count} processes")
+    key = jax.random.key(args.seed)
+    arm = robot if isinstance(robot, RPArm) else None
+    try:
+        local = distributed.process_share(key, args.n, wcfg, arm=arm)
+    except JaxnavError as e:
+        raise JaxnavError(f"{e}; with --robot arm, {_arm_hint(arm)}" if arm is not None else str(e)) from None
+    # The horizon of the whole batch, as a one-process run would choose it: from the
+    # farthest start-target pair of every share.
+    far = int(np.argmax(np.linalg.norm(np.asarray(local.target) - np.asarray(local.start), axis=-1)))
+    pair = np.concatenate([np.asarray(local.start)[far], np.asarray(local.target)[far]])
+    pairs = _allgather(pair).reshape(-1, 4)
+    cfg = choose_steps(args, jaxnav.Workspace(pairs[:, :2], pairs[:, 2:], None, None, None, None), cfg)
+    t0 = time.perf_counter()
+    progress = None if args.quiet else Progress(f"evaluate[{pid}/{count}]")
+    summary = distributed.evaluate_distributed(
+        key, args.n, wcfg, controller, cfg, robot, chunk_size=args.chunk_size, progress=progress
+    )
+    elapsed = time.perf_counter() - t0
+    ws = jaxnav.Workspace(*(_allgather(np.asarray(leaf)) for leaf in local))
+    how = f", {count} processes"
+    if pid == 0:
+        _write_evaluation(
+            args,
+            out_dir,
+            summary,
+            ws,
+            cfg,
+            wcfg,
+            controller,
+            robot,
+            elapsed,
+            how,
+            distributed=dict(processes=count, coordinator=args.coordinator),
+        )
+    else:
+        print(summary.table(_evaluation_title(args, cfg, how)))
+        _info(args, f"process {pid} of {count} done; process 0 writes the files ({elapsed:.1f} s)")
+    try:
+        jax.distributed.shutdown()
+    except Exception:  # best effort; the results are already out
+        pass
+    return 0
+
+
+def _allgather(a: np.ndarray) -> np.ndarray:
+    """Every process's `a` (same shape on all), concatenated along the first axis in process order."""
+    if jax.process_count() == 1:
+        return a
+    from jax.experimental import multihost_utils
+
+    dtype = a.dtype
+    g = np.asarray(multihost_utils.process_allgather(a.astype(np.uint8) if dtype == np.bool_ else a))
+    return g.astype(dtype).reshape((-1,) + a.shape[1:])
+
+
+def _evaluation_title(args, cfg: SimConfig, how: str = "") -> str:
+    who = args.controller if args.robot == "point" else f"{args.controller} ({args.robot})"
+    return f"{who} on {args.n:,} workspaces, seed {args.seed}, {cfg.steps:,} steps{how}"
+
+
+def _write_evaluation(args, out_dir, summary, ws, cfg, wcfg, controller, robot, elapsed, how="", distributed=None):
     settings = dict(
         command="evaluate",
         argv=list(getattr(args, "argv", [])),
-        controller=dict(name=args.controller, **_scalar_fields(controller)),
+        controller=dict(
+            name=args.controller,
+            **_scalar_fields(controller),
+            **({"params": str(args.params)} if args.controller == "mlp" else {}),
+        ),
         robot=dict(name=args.robot, **_scalar_fields(robot)),
         seed=args.seed,
         n=args.n,
@@ -454,6 +711,9 @@ def _cmd_evaluate(args) -> int:
         sim=dataclasses.asdict(cfg),
         workspace=dataclasses.asdict(wcfg),
         chunk_size=args.chunk_size,
+        shares=args.shares if distributed is None else distributed["processes"],
+        resume=bool(args.resume),
+        distributed=distributed,
         elapsed_s=round(elapsed, 3),
     )
     record = dict(summary.to_dict(), settings=settings, versions=_versions())
@@ -461,10 +721,8 @@ def _cmd_evaluate(args) -> int:
     _make_out_dir(out_dir)
     io.save_episodes(out_dir / "episodes.npz", summary.episodes, extra=extra)
     io.write_json(out_dir / "summary.json", record)
-    who = args.controller if args.robot == "point" else f"{args.controller} ({args.robot})"
-    print(summary.table(f"{who} on {args.n:,} workspaces, seed {args.seed}, {cfg.steps:,} steps"))
+    print(summary.table(_evaluation_title(args, cfg, how)))
     _info(args, f"wrote {out_dir / 'summary.json'} and {out_dir / 'episodes.npz'} ({elapsed:.1f} s)")
-    return 0
 
 
 # ----------------------------------------------------------------------------- plot
@@ -477,18 +735,33 @@ PLOT_N = 4
 def _add_plot(subparsers) -> None:
     p = subparsers.add_parser(
         "plot",
-        help="Fig. 7-style trajectories, v(t) and L(t) = v^2/2",
-        description="Draws the paths of one or more controllers on one of the paper's Fig. 7 scenarios\n"
-        "(--scenario) or on sampled workspaces (--seed, --n, --obstacles), with the speed v(t) and\n"
-        "the Lyapunov function L(t) = v^2/2 computed from the saved positions.",
+        help="Fig. 7-style trajectories, v(t) and L(t) = v^2/2; Fig. 9-style arm figures",
+        description="Draws the paths of one or more controllers on one of the paper's scenarios\n"
+        "(--scenario) or on sampled workspaces (--seed, --n, --obstacles).\n\n"
+        "Point mass (Fig. 7): the paths, with the speed v(t) and the Lyapunov function\n"
+        "L(t) = v^2/2 computed from the saved positions.\n"
+        "RP arm (--robot arm; the Fig. 9 scenarios imply it): the gripper paths, the arm's\n"
+        "singularity disk (hatched) and its two links drawn at --instants poses along the path\n"
+        "(fading from the start), with the joint coordinates r(t) and psi(t). The Fig. 9 scenarios\n"
+        "are made for the default arm (base 0,0, --r1 5, --r-max 30).",
         epilog="examples:\n  jaxnav plot --scenario fig7a --controller teacher,apf --out fig7a.png\n"
-        "  jaxnav plot --seed 3 --n 4 --obstacles 6:8 --out sampled.png",
+        "  jaxnav plot --seed 3 --n 4 --obstacles 6:8 --out sampled.png\n"
+        "  jaxnav plot --scenario fig9b --out fig9b.png\n"
+        "  jaxnav plot --robot arm --seed 2 --n 4 --obstacles 4:6 --out arm.png",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--scenario", choices=sorted(plot.FIG7), default=None, help="one of the paper's Fig. 7 scenarios")
+    p.add_argument(
+        "--scenario",
+        choices=sorted(plot.FIG7) + sorted(plot.FIG9),
+        default=None,
+        help="one of the paper's Fig. 7 (point mass) or Fig. 9 (arm) scenarios",
+    )
     _add_controller_args(p, several=True)
     _add_sampling_args(p, seed_default=None, n_default=None, n_help=f" (default {PLOT_N} with --seed)")
     _add_sim_args(p)
+    _add_robot_args(
+        p, default=None, robot_help="point mass or RP arm (default: arm for the fig9 scenarios, else point)"
+    )
     p.add_argument(
         "--save-every",
         type=_int_at_least(1),
@@ -496,44 +769,75 @@ def _add_plot(subparsers) -> None:
         metavar="K",
         help="keep the position every K steps (default 1)",
     )
+    p.add_argument(
+        "--instants",
+        type=_int_at_least(1),
+        default=None,
+        metavar="K",
+        help="arm: poses drawn along each path (default 6, 4 per panel for several workspaces)",
+    )
     p.add_argument("--title", default=None, help="figure title (default: describes the run)")
     p.add_argument("--out", type=Path, required=True, metavar="FILE", help="image file (.png, .pdf or .svg)")
     p.add_argument("-q", "--quiet", action="store_true", help="no information on stderr")
     p.set_defaults(func=_cmd_plot)
 
 
-def _plot_workspaces(args, cfg: SimConfig):
+def _plot_robot(args) -> None:
+    """Resolves `--robot` for plot: a Fig. 9 scenario means the arm."""
+    fig9 = args.scenario in plot.FIG9
+    if args.robot is None:
+        args.robot = "arm" if fig9 else "point"
+    elif fig9 and args.robot != "arm":
+        raise JaxnavError(f"--scenario {args.scenario}: a Fig. 9 scenario is for the arm (--robot arm)")
+
+
+def _plot_workspaces(args, cfg: SimConfig, robot):
     """The workspaces to draw and a default title, from --scenario or --seed."""
     if (args.scenario is None) == (args.seed is None):
         raise JaxnavError("plot: give either --scenario NAME or --seed S (with --n and --obstacles)")
     if args.scenario is not None:
         if args.n is not None or args.obstacles is not None:
             raise JaxnavError("plot: --n and --obstacles go with --seed, not with --scenario")
+        if args.scenario in plot.FIG9:
+            s = plot.fig9_scenarios(cfg)[args.scenario]
+            return s.workspace, f"Fig. 9{s.caption}"
         s = plot.fig7_scenarios(cfg)[args.scenario]
         return s.workspace, f"Fig. 7{s.caption}"
     args.n = PLOT_N if args.n is None else args.n
     args.obstacles = _WS.n_obstacles if args.obstacles is None else args.obstacles
     if args.n > MAX_PANELS:
         raise JaxnavError(f"--n: plot draws at most {MAX_PANELS} workspaces, got {args.n}")
-    ws = sample(args, None, make_workspace_config(args))
+    ws = sample(args, robot, make_workspace_config(args))
     lo, hi = args.obstacles
-    return ws, f"{args.n} sampled workspace{'s' * (args.n > 1)}, seed {args.seed}, {lo}:{hi} obstacles"
+    arm = f", RP arm r1 = {robot.r1:g}, r_max = {robot.r_max:g}" if isinstance(robot, RPArm) else ""
+    return ws, f"{args.n} sampled workspace{'s' * (args.n > 1)}, seed {args.seed}, {lo}:{hi} obstacles{arm}"
 
 
 def _cmd_plot(args) -> int:
     if args.out.suffix.lower() not in PLOT_SUFFIXES:
         raise JaxnavError(f"--out: the image must end in {', '.join(PLOT_SUFFIXES)}, got {args.out.name!r}")
     parent = _check_out_dir(args.out.parent)
+    _plot_robot(args)
+    _check_params(args, args.controller)
+    if args.instants is not None and args.robot != "arm":
+        raise JaxnavError("--instants: goes with the arm (--robot arm)")
+    robot = make_robot(args)
     cfg = make_sim_config(args, save_every=args.save_every)
-    ws, title = _plot_workspaces(args, cfg)
+    ws, title = _plot_workspaces(args, cfg, robot)
+    robot.validate(ws, cfg)  # an arm that cannot reach the scenario fails here, before any message or work
     cfg = choose_steps(args, ws, cfg)
-    outputs = {name: rollout(ws, make_controller(args, name), cfg) for name in args.controller}
+    outputs = {name: rollout(ws, make_controller(args, name), cfg, robot) for name in args.controller}
     for name, out in outputs.items():
         counts = np.bincount(np.asarray(out.status), minlength=len(jaxnav.Status))
         summary = ", ".join(f"{s.name.lower()} {counts[s]}" for s in jaxnav.Status if counts[s])
         _info(args, f"{name}: {summary}")
     title = args.title if args.title is not None else title
-    if ws.batch_size == 1:
+    if isinstance(robot, RPArm):
+        if ws.batch_size == 1:
+            fig = plot.arm_figure(ws, outputs, robot, cfg, instants=args.instants or 6, title=title)
+        else:
+            fig = plot.arm_grid_figure(ws, outputs, robot, cfg, instants=args.instants or 4, title=title)
+    elif ws.batch_size == 1:
         fig = plot.scenario_figure(ws, outputs, cfg, title=title)
     else:
         fig = plot.grid_figure(ws, outputs, cfg, title=title)
@@ -544,16 +848,460 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- sweep
+
+SWEEP_AXES = (
+    # (argument, grid key, flag, numeric): the grid's axes in the order they vary (the last fastest)
+    ("obstacles", "n_obstacles", "--obstacles", True),
+    ("radius_ranges", "radius_range", "--radius-ranges", False),
+    ("v0", "v0", "--v0", True),
+    ("d_max", "d_max", "--d-max", True),
+    ("eps_max", "eps_max", "--eps-max", True),
+    ("dt", "dt", "--dt", True),
+)
+_AXIS_NAMES = {name: key for arg, key, flag, numeric in SWEEP_AXES if numeric for name in (arg, key, flag[2:])}
+
+
+def _heatmap_axes(text: str) -> tuple[str, str]:
+    """`X,Y`: two numeric sweep axes, named as flags or grid keys (d-max or d_max, obstacles, ...)."""
+    parts = [t.strip() for t in text.split(",")]
+    known = ", ".join(key for _, key, _, numeric in SWEEP_AXES if numeric)
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected X,Y (two of {known}), got {text!r}")
+    keys = []
+    for part in parts:
+        if part not in _AXIS_NAMES:
+            raise argparse.ArgumentTypeError(f"unknown axis {part!r} (choose from {known})")
+        keys.append(_AXIS_NAMES[part])
+    if keys[0] == keys[1]:
+        raise argparse.ArgumentTypeError(f"the two axes must differ, got {text!r}")
+    return keys[0], keys[1]
+
+
+def _add_sweep(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sweep",
+        help="evaluate a grid of settings x controllers (compiled once per controller type, resumable)",
+        description="Evaluates every configuration of a grid on --n workspaces each and writes\n"
+        "DIR/sweep.csv (one row per configuration: its values and every summary field),\n"
+        "DIR/sweep.json, DIR/success_vs_obstacles.png (when --obstacles has several values) and\n"
+        "DIR/heatmap_<controller>_<x>_<y>.png (success rate over two axes, --heatmap; by default\n"
+        "the first two numeric axes with several values; other axes at their first value).\n\n"
+        "Only the axis flags given are swept; each takes comma-separated values. Swept values are\n"
+        "traced, obstacle counts padded and one horizon shared, so the sweep compiles once per\n"
+        "controller type. Every configuration sees the same workspaces for the same obstacle\n"
+        "settings (common random numbers). Finished configurations and chunks are kept in DIR:\n"
+        "rerunning the same command skips them. Prints the compilation count and one line per\n"
+        "configuration; progress per configuration and chunk goes to stderr.",
+        epilog="example:\n  jaxnav sweep --controllers teacher,apf --v0 2,3 --d-max 1,2,3 --eps-max 1.0,1.5707 \\\n"
+        "      --obstacles 2,4,8,16 --n 500 --seed 0 --out runs/sweep --heatmap d_max,v0",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--controllers",
+        type=_controller_list,
+        default=["teacher"],
+        metavar="NAME[,NAME...]",
+        help=f"controllers, from {', '.join(CONTROLLERS)} (default teacher); a grid axis",
+    )
+    _add_params_arg(p)
+    g = p.add_argument_group(
+        "grid axes besides --v0, --d-max and --dt (comma-separated values; only given flags are swept)"
+    )
+    g.add_argument(
+        "--obstacles",
+        type=_list_of(_int_at_least(0), "integers >= 0"),
+        default=None,
+        metavar="K[,K...]",
+        help=f"obstacle counts: every workspace of a configuration has exactly K (default {_WS.n_obstacles[0]}, "
+        "not swept)",
+    )
+    g.add_argument(
+        "--radius-ranges",
+        type=_list_of(_float_range, "A:B ranges"),
+        default=None,
+        metavar="A:B[,A:B...]",
+        help=f"obstacle radius ranges (default {_WS.radius_range[0]:g}:{_WS.radius_range[1]:g}, not swept)",
+    )
+    g.add_argument(
+        "--eps-max",
+        type=_list_of(_eps_max, "angles in [0, pi/2]"),
+        default=None,
+        metavar="E[,E...]",
+        help="the controllers' largest turn, radians, in [0, pi/2] (default theirs, not swept)",
+    )
+    _add_sim_args(p, grid=True)
+    _add_robot_args(p)
+    s = p.add_argument_group("episodes")
+    s.add_argument(
+        "--n", type=_int_at_least(1), default=500, metavar="N", help="episodes per configuration (default 500)"
+    )
+    s.add_argument("--seed", type=_seed, default=0, metavar="S", help="random seed, jax.random.key(S) (default 0)")
+    _add_chunk_arg(s, 4096)
+    p.add_argument(
+        "--heatmap",
+        type=_heatmap_axes,
+        default=None,
+        metavar="X,Y",
+        help="the two axes of the heatmaps, e.g. d_max,v0 (default: the first two swept numeric axes)",
+    )
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created; reruns resume)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress or information on stderr")
+    p.set_defaults(func=_cmd_sweep)
+
+
+def _sweep_value(v) -> str:
+    if isinstance(v, (list, tuple)):
+        return ":".join(_sweep_value(x) for x in v)
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def _pct(v) -> str:
+    return "-" if v is None else f"{100 * v:.1f}"
+
+
+def _num(v) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
+def sweep_table(rows: list, keys: list, *, arm: bool = False) -> str:
+    """One line per configuration: its grid values, then success (with its 95 % interval),
+    the other outcome rates (%), the median time ratio and the smallest clearance."""
+    rates = ["collision", "out_of_bounds"] + (["joint_limit"] if arm else []) + ["timeout"]
+    head = list(keys) + ["success % [95% CI]"] + [f"{r.replace('_', ' ')} %" for r in rates]
+    head += ["time ratio", "min clear"]
+    body = []
+    for r in rows:
+        lo, hi = r["success_ci95"]
+        line = [_sweep_value(r[k]) for k in keys]
+        line.append(f"{_pct(r['success_rate'])} [{_pct(lo)}, {_pct(hi)}]")
+        line += [_pct(r[f"{name}_rate"]) for name in rates]
+        line += [_num(r["time_ratio_median"]), _num(r["min_clearance_min"])]
+        body.append(line)
+    widths = [max(len(x) for x in col) for col in zip(head, *body)]
+    fmt = "  ".join(f"{{:<{w}}}" if j < len(keys) else f"{{:>{w}}}" for j, w in enumerate(widths))
+    return "\n".join(fmt.format(*line) for line in [head, *body])
+
+
+def _cmd_sweep(args) -> int:
+    from jaxnav.sweep import plot_heatmap, plot_success_vs, sweep
+
+    _check_params(args, args.controllers)
+    out_dir = _check_out_dir(args.out)
+    robot = make_robot(args)
+    base = SimConfig(
+        dt=_SIM.dt,
+        steps=args.steps or 1,
+        v0=_SIM.v0,
+        d_max=_SIM.d_max,
+        robot_radius=args.robot_radius,
+        target_radius=args.target_radius,
+        save_every=0,
+    )
+    base.validate()
+    wbase = WorkspaceConfig(robot_radius=args.robot_radius, target_radius=args.target_radius)
+    grid = {"controller": list(args.controllers)}
+    for arg, key, _, _ in SWEEP_AXES:
+        if getattr(args, arg) is not None:
+            grid[key] = list(getattr(args, arg))
+    for k in grid.get("n_obstacles", [None]):  # every obstacle setting must be drawable, before any work
+        for rr in grid.get("radius_range", [None]):
+            c = dataclasses.replace(
+                wbase, **({} if k is None else {"n_obstacles": (k, k)}), **({} if rr is None else {"radius_range": rr})
+            )
+            try:
+                c.check()
+            except JaxnavError as e:
+                which = [f"--obstacles {k}"] if k is not None else []
+                which += [f"--radius-ranges {rr[0]:g}:{rr[1]:g}"] if rr is not None else []
+                raise JaxnavError(f"{' with '.join(which) or 'workspaces'}: {e}") from None
+    numeric = [key for _, key, _, num in SWEEP_AXES if num and key in grid]
+    if args.heatmap is not None:
+        for key in args.heatmap:
+            if key not in grid:
+                flag = next(f for _, k, f, _ in SWEEP_AXES if k == key)
+                raise JaxnavError(f"--heatmap: {key} is not swept (give {flag} with several values)")
+        axes = args.heatmap
+    else:
+        several = [key for key in numeric if len(grid[key]) > 1]
+        axes = tuple(several[:2]) if len(several) >= 2 else None
+    # Controllers without --eps-max (a grid axis here): their own defaults.
+    plain = argparse.Namespace(params=args.params, eps_max=None)
+    controllers = {name: make_controller(plain, name) for name in args.controllers}
+
+    _make_out_dir(out_dir)
+    result = sweep(
+        grid,
+        controllers,
+        n=args.n,
+        key=jax.random.key(args.seed),
+        cfg=base,
+        ws_config=wbase,
+        robot=robot,
+        steps=args.steps,
+        horizon_factor=args.horizon_factor,
+        chunk_size=args.chunk_size,
+        out_dir=out_dir,
+        progress=not args.quiet,
+    )
+    written = [out_dir / "sweep.csv", out_dir / "sweep.json"]
+    if len(grid.get("n_obstacles", [])) > 1:
+        fig = plot_success_vs(result.rows, "n_obstacles", path=out_dir / "success_vs_obstacles.png")
+        plt.close(fig)
+        written.append(out_dir / "success_vs_obstacles.png")
+    if axes is not None:
+        for name in args.controllers:
+            path = out_dir / f"heatmap_{name}_{axes[0]}_{axes[1]}.png"
+            plt.close(plot_heatmap(result.rows, axes[0], axes[1], name, path=path))
+            written.append(path)
+    else:
+        _info(args, "no heatmap: fewer than two numeric axes have several values (see --heatmap)")
+    types = len({type(c) for c in controllers.values()})
+    print(
+        f"sweep: {len(result.rows)} configurations x {args.n:,} episodes, {result.steps:,} RK4 steps, "
+        f"{result.compilations} compilation{'s' * (result.compilations != 1)} "
+        f"({types} controller type{'s' * (types != 1)}), {result.seconds:.1f} s"
+    )
+    print(sweep_table(result.rows, list(grid), arm=isinstance(robot, RPArm)))
+    _info(args, "wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+# ----------------------------------------------------------------------------- finetune
+
+
+def _add_finetune(subparsers) -> None:
+    from jaxnav.finetune import FinetuneConfig
+
+    fc = FinetuneConfig()
+    p = subparsers.add_parser(
+        "finetune",
+        help="fine-tune a saved MLP controller by gradient descent through differentiable rollouts",
+        description="Loads an MLP controller (--params, from jaxnav train), tunes its network weights by\n"
+        "Adam on a smooth loss of RK4 rollouts (progress to the target, time, a clearance barrier;\n"
+        "truncated backpropagation in windows of --window steps) on fresh random workspaces every\n"
+        "iteration, then evaluates the controller before and after on --eval-n held-out workspaces\n"
+        "(drawn from a key different from training's). Writes, atomically:\n"
+        "  DIR/finetuned.npz        the tuned controller (use with --controller mlp --params)\n"
+        "  DIR/history.json, .csv   loss and gradient norm per iteration\n"
+        "  DIR/learning_curve.png   the learning curve\n"
+        "  DIR/finetune.json        the summaries before and after, settings and versions\n"
+        "and prints the two summaries side by side.",
+        epilog="example:\n  jaxnav finetune --params net.npz --iterations 150 --batch 128 --steps 800 --window 100 "
+        "--out runs/ft",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--params", type=Path, required=True, metavar="FILE", help="the MLP controller to start from")
+    g = p.add_argument_group("training")
+    g.add_argument(
+        "--iterations",
+        type=_int_at_least(1),
+        default=fc.iterations,
+        metavar="N",
+        help=f"optimiser steps (default {fc.iterations})",
+    )
+    g.add_argument(
+        "--batch",
+        type=_int_at_least(1),
+        default=fc.batch,
+        metavar="B",
+        help=f"fresh random workspaces per step (default {fc.batch})",
+    )
+    g.add_argument(
+        "--steps",
+        type=_int_at_least(1),
+        default=fc.steps,
+        metavar="T",
+        help=f"RK4 steps of each training episode (default {fc.steps})",
+    )
+    g.add_argument(
+        "--window",
+        type=_int_at_least(1),
+        default=fc.window,
+        metavar="W",
+        help=f"truncated-backpropagation window, steps (default {fc.window})",
+    )
+    g.add_argument("--lr", type=_positive, default=fc.lr, metavar="LR", help=f"Adam learning rate (default {fc.lr:g})")
+    g.add_argument(
+        "--clip-norm",
+        type=_positive,
+        default=fc.clip_norm,
+        metavar="C",
+        help=f"global gradient-norm clip (default {fc.clip_norm:g})",
+    )
+    g.add_argument(
+        "--obstacles",
+        type=_int_range,
+        default=_WS.n_obstacles,
+        metavar="MIN:MAX",
+        help=f"obstacles per workspace, training and evaluation (default {_WS.n_obstacles[0]}:{_WS.n_obstacles[1]})",
+    )
+    g.add_argument(
+        "--radius-range",
+        type=_float_range,
+        default=_WS.radius_range,
+        metavar="A:B",
+        help=f"obstacle radii (default {_WS.radius_range[0]:g}:{_WS.radius_range[1]:g})",
+    )
+    g.add_argument(
+        "--seed",
+        type=_seed,
+        default=0,
+        metavar="S",
+        help="random seed: training and held-out workspaces come from split(key(S)) (default 0)",
+    )
+    e = p.add_argument_group("held-out evaluation")
+    e.add_argument(
+        "--eval-n", type=_int_at_least(1), default=1000, metavar="N", help="held-out workspaces (default 1000)"
+    )
+    e.add_argument(
+        "--eval-steps",
+        type=_int_at_least(1),
+        default=None,
+        metavar="T",
+        help="RK4 steps of the evaluation (default: sized from t*, see --horizon-factor)",
+    )
+    _add_chunk_arg(e)
+    _add_sim_args(p, steps=False)
+    _add_robot_args(p)
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress or information on stderr")
+    p.set_defaults(func=_cmd_finetune)
+
+
+def side_by_side(before: dict, after: dict, title: str = "") -> str:
+    """Two summaries (`Summary.to_dict()`) in two columns, rates in percent."""
+    lines = [title] if title else []
+    lines.append(f"{'':<26}{'before':>12}{'after':>12}")
+    for name, _ in jaxnav.metrics.RATE_FIELDS:
+        key = f"{name}_rate"
+        lines.append(f"{name + ' rate':<26}{_pct(before[key]) + '%':>12}{_pct(after[key]) + '%':>12}")
+    for key in (
+        "time_ratio_median",
+        "path_length_ratio_median",
+        "min_clearance_min",
+        "min_clearance_median",
+        "final_distance_median",
+    ):
+        lines.append(f"{key:<26}{_num(before[key]):>12}{_num(after[key]):>12}")
+    key = "lyapunov_monotone_rate"
+    lines.append(f"{key:<26}{_pct(before[key]) + '%':>12}{_pct(after[key]) + '%':>12}")
+    return "\n".join(lines)
+
+
+def _cmd_finetune(args) -> int:
+    from jaxnav.finetune import FinetuneConfig, finetune, plot_history
+    from jaxnav.netfile import load_mlp, save_mlp
+
+    out_dir = _check_out_dir(args.out)
+    fc = FinetuneConfig(
+        iterations=args.iterations,
+        batch=args.batch,
+        steps=args.steps,
+        window=args.window,
+        lr=args.lr,
+        clip_norm=args.clip_norm,
+    )
+    fc.check()
+    robot = make_robot(args)
+    cfg = SimConfig(
+        dt=args.dt,
+        steps=args.steps,
+        v0=args.v0,
+        d_max=args.d_max,
+        robot_radius=args.robot_radius,
+        target_radius=args.target_radius,
+        save_every=0,
+    )
+    cfg.validate()
+    wcfg = make_workspace_config(args)
+    ctl, meta = load_mlp(args.params)
+    ctl = strong_leaves(ctl)  # so that training and both evaluations compile once each
+    train_key, eval_key = jax.random.split(jax.random.key(args.seed))
+    ws = sample(argparse.Namespace(n=args.eval_n, seed=args.seed), robot, wcfg, key=eval_key)
+    eval_cfg = choose_steps(
+        argparse.Namespace(steps=args.eval_steps, horizon_factor=args.horizon_factor, quiet=args.quiet), ws, cfg
+    )
+    progress = not args.quiet
+
+    _info(args, f"evaluating {args.params} on {args.eval_n:,} held-out workspaces")
+    before = evaluate(ws, ctl, eval_cfg, robot, chunk_size=args.chunk_size, progress=progress)
+    t0 = time.perf_counter()
+    tuned, history = finetune(
+        ctl,
+        train_key,
+        cfg=cfg,
+        ws_config=wcfg,
+        fc=fc,
+        robot=robot if isinstance(robot, RPArm) else None,
+        progress=progress,
+    )
+    train_s = time.perf_counter() - t0
+    _info(args, f"evaluating the tuned controller on the same {args.eval_n:,} held-out workspaces")
+    after = evaluate(ws, tuned, eval_cfg, robot, chunk_size=args.chunk_size, progress=progress)
+
+    settings = dict(
+        command="finetune",
+        argv=list(getattr(args, "argv", [])),
+        params=str(args.params),
+        finetune=dataclasses.asdict(fc),
+        sim=dataclasses.asdict(cfg),
+        eval_sim=dataclasses.asdict(eval_cfg),
+        workspace=dataclasses.asdict(wcfg),
+        robot=dict(name=args.robot, **_scalar_fields(robot)),
+        seed=args.seed,
+        keys="training from split(key(seed))[0] folded with the iteration, held-out from split(key(seed))[1]",
+        eval_n=args.eval_n,
+        eval_steps_auto=args.eval_steps is None,
+        train_s=round(train_s, 3),
+    )
+    _make_out_dir(out_dir)
+    info = dict(
+        finetuned_from=str(args.params),
+        source_info=meta.get("info", {}),
+        finetune=dataclasses.asdict(fc),
+        seed=args.seed,
+        final_loss=history["loss"][-1],
+        before=before.to_dict(),
+        after=after.to_dict(),
+    )
+    save_mlp(out_dir / "finetuned.npz", tuned, info=info)
+    its = list(range(1, len(history["loss"]) + 1))
+    io.write_json(out_dir / "history.json", dict(iteration=its, **history))
+    io.write_csv(
+        out_dir / "history.csv",
+        [
+            dict(iteration=i, loss=l, grad_norm=g, seconds=t)
+            for i, l, g, t in zip(its, history["loss"], history["grad_norm"], history["seconds"])
+        ],
+    )
+    fig = plot_history(history, out_dir / "learning_curve.png", title=f"fine-tuning {args.params.name}")
+    plt.close(fig)
+    record = dict(before=before.to_dict(), after=after.to_dict(), settings=settings, versions=_versions())
+    io.write_json(out_dir / "finetune.json", record)
+    title = (
+        f"{args.params.name} before and after {fc.iterations} iterations, on {args.eval_n:,} held-out "
+        f"workspaces, {eval_cfg.steps:,} steps"
+    )
+    print(side_by_side(before.to_dict(), after.to_dict(), title))
+    _info(args, f"wrote {out_dir / 'finetuned.npz'}, finetune.json, history.json/.csv and learning_curve.png")
+    return 0
+
+
 # ----------------------------------------------------------------------------- main
 
-COMMANDS = (_add_evaluate, _add_plot)
+COMMANDS = (_add_evaluate, _add_plot, _add_sweep, _add_finetune)
+EXTERNAL_COMMANDS = tuple(f for f in (getattr(cli_nn, "add_parsers", None),) if f is not None)
+"""`add_parsers(subparsers)` of other modules: `jaxnav.cli_nn` (teach, train, record)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="jaxnav: batched JAX simulation of a neural navigation controller.")
     parser.add_argument("--version", action="version", version=f"jaxnav {jaxnav.__version__} (jax {jax.__version__})")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add in COMMANDS:
+    for add in COMMANDS + EXTERNAL_COMMANDS:
         add(subparsers)
     return parser
 

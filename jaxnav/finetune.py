@@ -95,9 +95,17 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
     dtype = start.dtype
     centers, radii, mask = robot.obstacles(centers, radii, mask)
     d0 = jnp.linalg.norm(target - start)
-    scene = Scene(target=target, centers=centers, radii=radii, mask=mask, size=size,
-                  v0=jnp.asarray(cfg.v0, dtype), d0=d0, d_max=jnp.asarray(cfg.d_max, dtype),
-                  robot_radius=jnp.asarray(cfg.robot_radius, dtype))
+    scene = Scene(
+        target=target,
+        centers=centers,
+        radii=radii,
+        mask=mask,
+        size=size,
+        v0=jnp.asarray(cfg.v0, dtype),
+        d0=d0,
+        d_max=jnp.asarray(cfg.d_max, dtype),
+        robot_radius=jnp.asarray(cfg.robot_radius, dtype),
+    )
     f = vector_field(robot, controller, scene)
     dt = jnp.asarray(cfg.dt, dtype)
     rT = jnp.asarray(cfg.target_radius, dtype)
@@ -169,13 +177,13 @@ def finetune(
         optax.multi_transform({"train": optax.adam(fc.lr), "freeze": optax.set_to_zero()}, lambda _: labels),
     )
     # Strongly typed array leaves, so the first update does not change the signature and recompile.
-    controller = jax.tree.map(jnp.asarray, controller)
+    controller = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), controller)
     state = opt.init(controller)
 
     @jax.jit
     def update(ctl, state, ws):
         loss, grads = jax.value_and_grad(batch_loss)(ctl, ws, cfg, fc, robot)
-        gnorm = optax.global_norm(grads)
+        gnorm = optax.tree.norm(grads)
         updates, state = opt.update(grads, state, ctl)
         return optax.apply_updates(ctl, updates), state, loss, gnorm
 
@@ -192,21 +200,28 @@ def finetune(
         history["grad_norm"].append(gnorm)
         history["seconds"].append(time.perf_counter() - t0)
         if progress and (it % max(1, fc.iterations // 20) == 0 or it == fc.iterations - 1):
-            print(f"finetune: iteration {it + 1}/{fc.iterations}, loss {loss:.4f}, |grad| {gnorm:.3g}, "
-                  f"{time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+            print(
+                f"finetune: iteration {it + 1}/{fc.iterations}, loss {loss:.4f}, |grad| {gnorm:.3g}, "
+                f"{time.perf_counter() - t0:.1f} s",
+                file=sys.stderr,
+                flush=True,
+            )
     return controller, history
 
 
 def default_trainable(controller):
     """Network weights and biases for an `MLPController`; every inexact leaf otherwise."""
     if hasattr(controller, "ann1") and hasattr(controller, "ann2"):
+
         def net_mask(net):
             return type(net)(layers=[(True, True) for _ in net.layers], offset=False, scale=False)
 
-        fields = {f.name: False for f in dataclasses.fields(controller) if f.name not in ("ann1", "ann2")
-                  and not f.metadata.get("static")}
-        return dataclasses.replace(controller, ann1=net_mask(controller.ann1), ann2=net_mask(controller.ann2),
-                                   **fields)
+        fields = {
+            f.name: False
+            for f in dataclasses.fields(controller)
+            if f.name not in ("ann1", "ann2") and not f.metadata.get("static")
+        }
+        return dataclasses.replace(controller, ann1=net_mask(controller.ann1), ann2=net_mask(controller.ann2), **fields)
     return jax.tree.map(lambda x: jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact), controller)
 
 
@@ -224,7 +239,7 @@ def plot_history(history: dict, path=None, title: str = "fine-tuning"):
     a.plot(it, history["loss"], lw=1)
     if len(it) >= 10:
         k = max(3, len(it) // 20)
-        a.plot(it[k - 1:], np.convolve(history["loss"], np.ones(k) / k, mode="valid"), lw=2, label=f"mean of {k}")
+        a.plot(it[k - 1 :], np.convolve(history["loss"], np.ones(k) / k, mode="valid"), lw=2, label=f"mean of {k}")
         a.legend()
     a.set_xlabel("iteration")
     a.set_ylabel("loss")
@@ -238,4 +253,3 @@ def plot_history(history: dict, path=None, title: str = "fine-tuning"):
     if path is not None:
         save_figure(fig, path)
     return fig
-

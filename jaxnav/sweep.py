@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.config import SimConfig, horizon_steps
@@ -70,7 +71,10 @@ def _controller(controllers: Mapping, point: dict):
     for k in params:
         if k not in fields:
             raise JaxnavError(f"grid[{k!r}]: controller {name!r} has no parameter {k!r} (it has {sorted(fields)})")
-    return dataclasses.replace(ctl, **{k: float(v) for k, v in params.items()})
+    # Arrays of the leaf's own dtype (not Python floats) so every configuration hits one compilation.
+    return dataclasses.replace(
+        ctl, **{k: jnp.asarray(v, dtype=jnp.asarray(getattr(ctl, k)).dtype) for k, v in params.items()}
+    )
 
 
 def _flat(row: dict) -> dict:
@@ -143,17 +147,13 @@ def sweep(
         ws_cfgs.setdefault((c.n_obstacles, c.radius_range), c)
     k_pad = max(max(c.n_obstacles[1], 1) for c in ws_cfgs.values())
     arm = robot if hasattr(robot, "r1") else None
-    workspaces = {
-        k: pad_obstacles(sample_workspaces(key, n, c, arm=arm), k_pad) for k, c in ws_cfgs.items()
-    }
+    workspaces = {k: pad_obstacles(sample_workspaces(key, n, c, arm=arm), k_pad) for k, c in ws_cfgs.items()}
 
     def sim(p):
         return cfg.replace(save_every=0, **{k: float(p[k]) for k in SIM_KEYS if k in p})
 
     if steps is None:
-        steps = max(
-            horizon_steps(workspaces[_wkey(ws_config, p)], sim(p), horizon_factor, multiple=64) for p in points
-        )
+        steps = max(horizon_steps(workspaces[_wkey(ws_config, p)], sim(p), horizon_factor, multiple=64) for p in points)
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -177,7 +177,12 @@ def sweep(
         chunk_progress = _ChunkProgress() if progress else None
         if out is not None:
             s = evaluate_resumable(
-                ws, ctl, cfg_i, robot, run_dir=out / "runs" / f"{i:04d}", chunk_size=chunk_size,
+                ws,
+                ctl,
+                cfg_i,
+                robot,
+                run_dir=out / "runs" / f"{i:04d}",
+                chunk_size=chunk_size,
                 progress=chunk_progress,
             )
         else:
@@ -195,12 +200,15 @@ def sweep(
                 file=sys.stderr,
                 flush=True,
             )
-    result = SweepResult(rows=rows, steps=int(steps), compilations=_final_batch._cache_size() - cache0,
-                         seconds=time.perf_counter() - t0)
+    result = SweepResult(
+        rows=rows, steps=int(steps), compilations=_final_batch._cache_size() - cache0, seconds=time.perf_counter() - t0
+    )
     if out is not None:
         write_csv(out / "sweep.csv", [_flat(r) for r in rows])
-        write_json(out / "sweep.json", {"steps": result.steps, "compilations": result.compilations,
-                                        "configurations": len(rows), "rows": rows})
+        write_json(
+            out / "sweep.json",
+            {"steps": result.steps, "compilations": result.compilations, "configurations": len(rows), "rows": rows},
+        )
     return result
 
 
@@ -238,10 +246,26 @@ def _base_values(rows: list, vary: Sequence[str]) -> dict:
 
 
 _SUMMARY_KEYS = {
-    "n", "success_rate", "success_ci95", "collision_rate", "collision_ci95", "out_of_bounds_rate",
-    "out_of_bounds_ci95", "joint_limit_rate", "joint_limit_ci95", "timeout_rate", "timeout_ci95",
-    "numerical_rate", "numerical_ci95", "time_ratio_median", "path_length_ratio_median", "min_clearance_min",
-    "min_clearance_median", "lyapunov_monotone_rate", "lyapunov_tolerance", "final_distance_median",
+    "n",
+    "success_rate",
+    "success_ci95",
+    "collision_rate",
+    "collision_ci95",
+    "out_of_bounds_rate",
+    "out_of_bounds_ci95",
+    "joint_limit_rate",
+    "joint_limit_ci95",
+    "timeout_rate",
+    "timeout_ci95",
+    "numerical_rate",
+    "numerical_ci95",
+    "time_ratio_median",
+    "path_length_ratio_median",
+    "min_clearance_min",
+    "min_clearance_median",
+    "lyapunov_monotone_rate",
+    "lyapunov_tolerance",
+    "final_distance_median",
 }
 
 
@@ -257,7 +281,8 @@ def plot_success_vs(rows: list, x: str = "n_obstacles", path=None):
 
     fixed = _base_values(rows, [x])
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for name in dict.fromkeys(r["controller"] for r in rows):
+    markers, styles = "osD^v<>", ("-", "--", "-.", ":")
+    for j, name in enumerate(dict.fromkeys(r["controller"] for r in rows)):
         sel = sorted(_slice(rows, {**fixed, "controller": name}), key=lambda r: r[x])
         if not sel:
             continue
@@ -265,8 +290,10 @@ def plot_success_vs(rows: list, x: str = "n_obstacles", path=None):
         ys = np.array([r["success_rate"] for r in sel]) * 100
         lo = ys - np.array([r["success_ci95"][0] for r in sel]) * 100
         hi = np.array([r["success_ci95"][1] for r in sel]) * 100 - ys
-        ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=name)
+        ax.errorbar(xs, ys, yerr=[lo, hi], marker=markers[j % 7], ls=styles[j % 4], capsize=3, label=name, alpha=0.85)
     ax.set_xlabel(x.replace("_", " "))
+    if all(float(r[x]).is_integer() for r in rows if isinstance(r[x], (int, float))):
+        ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_ylabel("success rate (%), 95 % Wilson interval")
     ax.set_title(", ".join(f"{k}={v}" for k, v in fixed.items()) or "success rate", fontsize=9)
     ax.grid(alpha=0.3)
@@ -300,8 +327,15 @@ def plot_heatmap(rows: list, x: str, y: str, controller: str, field: str = "succ
     ax.set_ylabel(y.replace("_", " "))
     for (j, i), v in np.ndenumerate(grid):
         if np.isfinite(v):
-            ax.text(i, j, f"{100 * v:.1f}" if field.endswith("_rate") else f"{v:.3g}", ha="center", va="center",
-                    color="w", fontsize=8)
+            ax.text(
+                i,
+                j,
+                f"{100 * v:.1f}" if field.endswith("_rate") else f"{v:.3g}",
+                ha="center",
+                va="center",
+                color="w",
+                fontsize=8,
+            )
     fig.colorbar(im, ax=ax, label=field.replace("_", " ") + (" (%)" if field.endswith("_rate") else ""))
     ax.set_title(f"{controller}: " + ", ".join(f"{k}={v}" for k, v in fixed.items() if k != "controller"), fontsize=9)
     fig.tight_layout()

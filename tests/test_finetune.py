@@ -12,14 +12,17 @@ from jaxnav.nn import init_mlp, make_net
 
 def _mlp(seed=0, width=6, encoding="relative"):
     k1, k2 = jax.random.split(jax.random.key(seed))
-    return MLPController(make_net(init_mlp(k1, (3, width, 1))), make_net(init_mlp(k2, (3, width, 1))),
-                         encoding=encoding)
+    return MLPController(
+        make_net(init_mlp(k1, (3, width, 1))), make_net(init_mlp(k2, (3, width, 1))), encoding=encoding
+    )
 
 
 def _ws():
     return jaxnav.make_workspaces(
-        [[3.0, 12.0], [4.0, 19.0]], [[27.0, 12.5], [28.5, 17.0]],
-        [[[12.0, 12.3], [20.0, 11.0]], [[15.0, 18.5], [22.0, 16.0]]], [[2.0, 1.5], [2.5, 1.5]],
+        [[3.0, 12.0], [4.0, 19.0]],
+        [[27.0, 12.5], [28.5, 17.0]],
+        [[[12.0, 12.3], [20.0, 11.0]], [[15.0, 18.5], [22.0, 16.0]]],
+        [[2.0, 1.5], [2.5, 1.5]],
     )
 
 
@@ -43,8 +46,8 @@ def test_gradient_matches_finite_differences_float64():
                 plus, minus = leaf.copy(), leaf.copy()
                 plus[idx] += h
                 minus[idx] -= h
-                lp = loss(jax.tree.unflatten(treedef, leaves[:li] + [jnp.asarray(plus)] + leaves[li + 1:]))
-                lm = loss(jax.tree.unflatten(treedef, leaves[:li] + [jnp.asarray(minus)] + leaves[li + 1:]))
+                lp = loss(jax.tree.unflatten(treedef, leaves[:li] + [jnp.asarray(plus)] + leaves[li + 1 :]))
+                lm = loss(jax.tree.unflatten(treedef, leaves[:li] + [jnp.asarray(minus)] + leaves[li + 1 :]))
                 fd = (lp - lm) / (2 * h)
                 np.testing.assert_allclose(np.asarray(gl[li])[idx], fd, rtol=1e-5, atol=1e-9)
                 checked += 1
@@ -69,10 +72,12 @@ def test_truncated_window_changes_gradient_not_loss():
         out = {}
         for window in (30, 5):
             fc = ft.FinetuneConfig(steps=30, window=window, margin=3.0, softness=0.5)
-            out[window] = jax.value_and_grad(lambda c: ft.batch_loss(c, ws, cfg, fc))(ctl)
+            out[window] = jax.value_and_grad(lambda c, fc=fc: ft.batch_loss(c, ws, cfg, fc))(ctl)
         np.testing.assert_allclose(out[30][0], out[5][0], rtol=1e-13)
-        diff = max(float(np.abs(np.asarray(a - b)).max())
-                   for a, b in zip(jax.tree.leaves(out[30][1]), jax.tree.leaves(out[5][1])))
+        diff = max(
+            float(np.abs(np.asarray(a - b)).max())
+            for a, b in zip(jax.tree.leaves(out[30][1]), jax.tree.leaves(out[5][1]))
+        )
         assert diff > 1e-6
 
 
