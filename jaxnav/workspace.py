@@ -293,6 +293,8 @@ class WorkspaceConfig:
 
 def _first_true(ok: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Index of the first True along the last axis, and whether there is one."""
+    # The barrier keeps XLA from spending seconds constant-folding a search over an all-True mask.
+    ok = jax.lax.optimization_barrier(ok)
     return jnp.argmax(ok, axis=-1), ok.any(axis=-1)
 
 
@@ -337,7 +339,10 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None 
         return (centers, radii), found | ~mask[:, slot]
 
     init = (jnp.full((n, kk, 2), PAD_CENTER), jnp.full((n, kk), PAD_RADIUS))
-    (centers, radii), slot_ok = jax.lax.scan(place, init, (jnp.arange(kk), jax.random.split(k_obs, kk)))
+    if kmax == 0:  # nothing to place (and XLA would spend seconds constant-folding the empty search)
+        (centers, radii), slot_ok = init, jnp.ones((kk, n), bool)
+    else:
+        (centers, radii), slot_ok = jax.lax.scan(place, init, (jnp.arange(kk), jax.random.split(k_obs, kk)))
     centers = jnp.where(mask[..., None], centers, PAD_CENTER)
     radii = jnp.where(mask, radii, PAD_RADIUS)
 
