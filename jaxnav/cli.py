@@ -1290,9 +1290,41 @@ def _cmd_finetune(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- reproduce
+
+
+def _add_reproduce(subparsers) -> None:
+    p = subparsers.add_parser(
+        "reproduce",
+        help="the main job: re-create the paper's results and the Monte Carlo tables",
+        description="Makes teacher data (the paper's ten-workspace preset and a large one), trains ANN1 and\n"
+        "ANN2, evaluates teacher, MLP and APF on fresh workspaces for the point mass and the RP arm,\n"
+        "draws the Fig. 7 and Fig. 9 scenarios, checks Lemma 1, Claims 1-3 and Theorem 1, and writes\n"
+        "DIR/report.md, DIR/results.json, CSV tables and PNG figures. The numbers depend on --seed only.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_const", const="quick", dest="preset", help="small sizes, ~1 minute")
+    size.add_argument("--full", action="store_const", const="full", dest="preset",
+                      help="100,000 episodes per table and a wider network")
+    p.add_argument("--seed", type=_seed, default=0, help="the seed every random draw derives from (default 0)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_cmd_reproduce, preset="default")
+
+
+def _cmd_reproduce(args) -> int:
+    from jaxnav.reproduce import reproduce
+
+    out_dir = _check_out_dir(args.out)
+    reproduce(out_dir, preset=args.preset, seed=args.seed, progress=not args.quiet)
+    print(f"jaxnav reproduce: wrote {out_dir / 'report.md'}, results.json, point_mass.csv, arm.csv, figures/")
+    return 0
+
+
 # ----------------------------------------------------------------------------- main
 
-COMMANDS = (_add_evaluate, _add_plot, _add_sweep, _add_finetune)
+COMMANDS = (_add_evaluate, _add_plot, _add_sweep, _add_finetune, _add_reproduce)
 EXTERNAL_COMMANDS = tuple(f for f in (getattr(cli_nn, "add_parsers", None),) if f is not None)
 """`add_parsers(subparsers)` of other modules: `jaxnav.cli_nn` (teach, train, record)."""
 
