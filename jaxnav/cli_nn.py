@@ -103,7 +103,11 @@ def _sim_config(args):
 def _ws_config(args):
     from jaxnav.workspace import WorkspaceConfig
 
-    w = WorkspaceConfig(n_obstacles=(args.obstacles, args.obstacles), robot_radius=args.robot_radius)
+    w = WorkspaceConfig(
+        n_obstacles=(args.obstacles, args.obstacles),
+        robot_radius=args.robot_radius,
+        target_radius=args.target_radius,
+    )
     w.check()
     return w
 
@@ -130,9 +134,9 @@ def _add_teach(subparsers) -> None:
     )
     p.add_argument("--keep-all", action="store_true", help="no class balancing: keep every sample")
     p.add_argument("--stride", type=_positive_int, default=1, help="record every N-th step (default 1)")
-    p.add_argument(
-        "--horizon-factor", type=_positive_float, default=1.5, help="horizon in slowest t* (default 1.5)"
-    )
+    p.add_argument("--horizon-factor", type=_positive_float, default=1.5, help="horizon in slowest t* (default 1.5)")
+    p.add_argument("--steps", type=_positive_int, default=None, help="fixed horizon in steps (overrides the factor)")
+    p.add_argument("--chunk", type=_positive_int, default=None, help="workspaces per compiled call (default <= 512)")
     p.add_argument("--eps-max", type=_positive_float, default=math.pi / 2, help="teacher's largest turn, rad")
     _add_sim(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no information on stderr")
@@ -147,16 +151,21 @@ def cmd_teach(args) -> int:
     if args.eps_max > math.pi / 2:
         raise JaxnavError(f"--eps-max: need <= pi/2, got {args.eps_max}")
     cfg = _sim_config(args)
+    if args.steps is not None:
+        if args.steps % args.stride:
+            raise JaxnavError(f"--steps: {args.steps} is not a multiple of --stride {args.stride}")
+        cfg = cfg.replace(steps=args.steps)
     t0 = time.perf_counter()
     ds = teacher_demonstrations(
         jax.random.key(args.seed),
         args.n_workspaces,
         ws_config=_ws_config(args),
         cfg=cfg,
-        horizon_factor=args.horizon_factor,
+        horizon_factor=None if args.steps is not None else args.horizon_factor,
         stride=args.stride,
         no_turn_share=None if args.keep_all else args.no_turn_share,
         teacher=TeacherController(eps_max=args.eps_max),
+        chunk=args.chunk,
     )
     stats = label_stats(ds)
     meta = dict(
@@ -253,7 +262,13 @@ def cmd_train(args) -> int:
     t0 = time.perf_counter()
     progress = None if args.quiet else True
     rep = train_controller(
-        ds, width=args.width, width2=args.width2, encoding=args.encoding, eps_max=eps_max, config=config, progress=progress
+        ds,
+        width=args.width,
+        width2=args.width2,
+        encoding=args.encoding,
+        eps_max=eps_max,
+        config=config,
+        progress=progress,
     )
     rows = history_rows(rep.ann1, 0, "ANN1") + history_rows(rep.ann2, 0, "ANN2")
     save_history(rows, curves + ".json", curves + ".csv")

@@ -14,6 +14,7 @@ import math
 import jax
 import jax.numpy as jnp
 
+from jaxnav import fastmath
 from jaxnav.observe import Observation
 
 HALF_PI = math.pi / 2
@@ -91,10 +92,12 @@ class APFController:
         R = jnp.maximum(obs.clearance, 1e-3)  # [K]; keep the push finite at contact
         push = jnp.where(R < self.rho0, self.eta * (1.0 / R - 1.0 / self.rho0) / R**2, 0.0)
         force = self.k_att * obs.d * obs.u + jnp.sum(push[:, None] * obs.away, axis=0)
-        # Angle from u to force: atan2(u x f, u . f).
+        # Angle from u to force: atan2(u x f, u . f). fastmath.atan2 (a vectorising
+        # polynomial in float32, error <= 4e-7 rad; exact in float64) because XLA's CPU
+        # atan2 is a scalar library call and dominated the step (DESIGN.md section 6).
         c = obs.u[0] * force[0] + obs.u[1] * force[1]
         s = obs.u[0] * force[1] - obs.u[1] * force[0]
-        return jnp.clip(jnp.arctan2(s, c), -self.eps_max, self.eps_max)
+        return jnp.clip(fastmath.atan2(s, c), -self.eps_max, self.eps_max)
 
 
 @jax.tree_util.register_dataclass

@@ -210,12 +210,12 @@ def teacher_demonstrations(
     *,
     ws_config: WorkspaceConfig | None = None,
     cfg: SimConfig | None = None,
-    horizon_factor: float = 1.5,
+    horizon_factor: float | None = 1.5,
     stride: int = 1,
     no_turn_share: float | None = 0.5,
     teacher: TeacherController | None = None,
     behaviour=None,
-    chunk: int = 512,
+    chunk: int | None = None,
     workspaces: Workspace | None = None,
 ) -> Dataset:
     """Demonstrations from teacher rollouts in random workspaces.
@@ -230,12 +230,14 @@ def teacher_demonstrations(
         ws_config: how to draw them (default `WorkspaceConfig()`).
         cfg: simulation settings (default `SimConfig()`); its `steps` is replaced by
             `horizon_steps(ws, cfg, horizon_factor, multiple=stride)`.
-        horizon_factor: horizon as a multiple of the slowest obstacle-free `t*`.
+        horizon_factor: horizon as a multiple of the slowest obstacle-free `t*`;
+            None keeps `cfg.steps` (a fixed shape: no recompilation between calls).
         stride: record every `stride`-th step.
         no_turn_share: share of no-turn samples kept by `balance` (None: all).
         teacher: the labelling controller (default `TeacherController()`).
         behaviour: the controller that drives the robot (default the teacher).
-        chunk: workspaces per compiled rollout call.
+        chunk: workspaces per compiled rollout call, the last call padded to it
+            (default `min(512, n_workspaces)`).
         workspaces: use these workspaces instead of drawing `n_workspaces`.
 
     Returns:
@@ -250,9 +252,13 @@ def teacher_demonstrations(
     stride = int(stride)
     if stride < 1:
         raise JaxnavError(f"stride: need >= 1, got {stride}")
-    cfg = cfg.replace(steps=horizon_steps(workspaces, cfg, horizon_factor, multiple=stride), save_every=stride)
+    if horizon_factor is not None:
+        cfg = cfg.replace(steps=horizon_steps(workspaces, cfg, horizon_factor, multiple=stride))
+    cfg = cfg.replace(save_every=stride)
     b = workspaces.batch_size
-    size = max(1, min(int(chunk), b))
+    size = min(512, b) if chunk is None else int(chunk)
+    if size < 1:
+        raise JaxnavError(f"chunk: need >= 1, got {chunk}")
     parts = []
     for lo in range(0, b, size):
         hi = min(b, lo + size)
@@ -266,7 +272,9 @@ def teacher_demonstrations(
 
 
 paper_demonstrations = partial(teacher_demonstrations, n_workspaces=PAPER_N_WORKSPACES)
-paper_demonstrations.__doc__ = "The paper's preset: ten random workspaces (`teacher_demonstrations` with n_workspaces=10)."
+paper_demonstrations.__doc__ = (
+    "The paper's preset: ten random workspaces (`teacher_demonstrations` with n_workspaces=10)."
+)
 
 
 def split(ds: Dataset, val_fraction: float = 0.2, key: jax.Array | None = None) -> tuple[Dataset, Dataset]:

@@ -51,6 +51,9 @@ def atomic_write_bytes(path, data: bytes) -> None:
         raise JaxnavError(f"{path}: the directory {directory} does not exist")
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=directory)
     try:
+        umask = os.umask(0o022)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -188,7 +191,9 @@ def _read_net(path, arrays: dict, prefix: str, spec: dict) -> tuple[Net, tuple[s
     for name in (f"{prefix}/offset", f"{prefix}/scale"):
         if name not in arrays or tuple(arrays[name].shape) != (sizes[0],):
             raise JaxnavError(f"{path}: missing or misshapen input scaling {name!r}")
-    for name in [f"{prefix}/offset", f"{prefix}/scale"] + [f"{prefix}/{p}{i}" for i in range(len(layers)) for p in "wb"]:
+    for name in [f"{prefix}/offset", f"{prefix}/scale"] + [
+        f"{prefix}/{p}{i}" for i in range(len(layers)) for p in "wb"
+    ]:
         if not np.all(np.isfinite(arrays[name])):
             raise JaxnavError(f"{path}: array {name!r} holds non-finite values")
     if np.any(arrays[f"{prefix}/scale"] == 0):
@@ -226,7 +231,9 @@ def load_mlp(path, *, expect: dict | MLPController | None = None, round_directio
         want = controller_architecture(expect) if isinstance(expect, MLPController) else dict(expect)
         for key, value in want.items():
             if arch.get(key) != value:
-                raise JaxnavError(f"{path}: architecture mismatch in {key!r}: file has {arch.get(key)}, expected {value}")
+                raise JaxnavError(
+                    f"{path}: architecture mismatch in {key!r}: file has {arch.get(key)}, expected {value}"
+                )
     try:
         encoding = check_encoding(arch.get("encoding", "paper"))
     except JaxnavError as e:

@@ -109,6 +109,25 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], *, dtype=None, bias_init: flo
     return params
 
 
+def dense(x, w, b):
+    """`x @ w + b` for `x: [..., n_in]`.
+
+    For one input vector (`x.ndim == 1`, the controller's case) it is written as
+    elementwise products and sums, unrolled over a small fan-in: under `vmap`
+    (one vector per episode) XLA then fuses the layer with its activation into one
+    loop, where a `[B, 3] x [3, m]` matrix product is not fused. On a 2-core CPU
+    this made rollouts with a width-64 controller about three times faster.
+    """
+    if x.ndim != 1:
+        return x @ w + b
+    if x.shape[0] <= 8:
+        z = b
+        for i in range(x.shape[0]):
+            z = z + x[i] * w[i]
+        return z
+    return jnp.sum(x[:, None] * w, axis=0) + b
+
+
 def mlp_apply(params: Params, x, hidden: str = "tanh", output: str = "tanh", hidden_mask=None):
     """Applies the network to `x: [..., n_in]`; returns `[..., n_out]`.
 
@@ -124,11 +143,11 @@ def mlp_apply(params: Params, x, hidden: str = "tanh", output: str = "tanh", hid
     act_h, act_o = activation(hidden), activation(output)
     h = x
     for i, (w, b) in enumerate(params[:-1]):
-        h = act_h(h @ w + b)
+        h = act_h(dense(h, w, b))
         if i == 0 and hidden_mask is not None:
             h = h * hidden_mask
     w, b = params[-1]
-    return act_o(h @ w + b)
+    return act_o(dense(h, w, b))
 
 
 def scale_inputs(net: Net, x):

@@ -2,8 +2,15 @@
 
 Everything here is written for one robot position (no batch axis). Angles are
 kept as unit vectors; the paper's raw angles `theta` and `phi` are properties
-that call `atan2` only when a controller asks for them, because `atan2` is the
-most expensive operation in the step on a CPU (DESIGN.md section 6).
+that compute `atan2` only when a controller asks for them (with the vectorising
+float32 polynomial of `jaxnav.fastmath`: XLA's own `atan2` is the most
+expensive operation in a step on a CPU, DESIGN.md section 6).
+
+The nearest obstacle is found by one variadic reduction over the obstacle axis
+that carries the clearance and the centre offset of the best obstacle so far,
+instead of an `argmin` followed by a one-hot gather: XLA fuses it into a
+single pass over the obstacles. Its derivative is defined by `custom_jvp` as
+that of the selected obstacle's entries (what `argmin` plus indexing gives).
 """
 
 from __future__ import annotations
@@ -12,6 +19,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from jaxnav import fastmath
 
 # Clearance given to masked obstacle slots; large but far from float32 overflow.
 FAR = 1.0e9
@@ -41,12 +50,12 @@ class Observation(NamedTuple):
     @property
     def theta(self) -> jax.Array:
         """Direction to the target, `atan2(p2 - y, p1 - x)`, in `(-pi, pi]`."""
-        return jnp.arctan2(self.u[1], self.u[0])
+        return fastmath.atan2(self.u[1], self.u[0])
 
     @property
     def phi(self) -> jax.Array:
         """Direction to the nearest obstacle centre, in `(-pi, pi]`."""
-        return jnp.arctan2(self.w[1], self.w[0])
+        return fastmath.atan2(self.w[1], self.w[0])
 
     @property
     def cos_delta(self) -> jax.Array:
@@ -61,11 +70,112 @@ class Observation(NamedTuple):
     @property
     def delta(self) -> jax.Array:
         """`wrap(theta - phi)` in `(-pi, pi]`."""
-        return jnp.arctan2(self.sin_delta, self.cos_delta)
+        return fastmath.atan2(self.sin_delta, self.cos_delta)
 
 
-def observe(pos, target, centers, radii, mask, robot_radius, d_max) -> Observation:
+def clearance_offset(radii, mask, robot_radius):
+    """`r_k + rt` for real obstacles and `-FAR` for masked slots: clearance is `min(|o_k - x| - offset_k, FAR)`.
+
+    It does not depend on the position, so the integrator computes it once per episode.
+    """
+    return jnp.where(mask, radii + robot_radius, -FAR)
+
+
+def _pick(a, b):
+    # lax.select rather than jnp.where: a `jnp.where` inside a reducer lowers to a
+    # function call, which StableHLO's unused-result canonicalisation of variadic
+    # reductions mishandles (a compiler crash when R is unused but w is used).
+    keep = a[0] <= b[0]  # the first of equal clearances wins, like argmin
+    return tuple(jax.lax.select(keep, x, y) for x, y in zip(a, b))
+
+
+def _nearest_reduce(clear, ox, oy, with_index: bool):
+    dt = clear.dtype
+    operands = (clear, ox, oy)
+    init = (jnp.array(jnp.inf, dt), jnp.zeros((), dt), jnp.ones((), dt))
+    if with_index:
+        operands += (jax.lax.iota(jnp.int32, clear.shape[0]),)
+        init += (jnp.zeros((), jnp.int32),)
+    return jax.lax.reduce(operands, init, _pick, (0,))
+
+
+@jax.custom_jvp
+def nearest(clear, ox, oy):
+    """The entries of the obstacle with the smallest clearance.
+
+    One variadic reduction over the obstacle axis (XLA fuses it with the
+    computation of its inputs into a single pass), instead of `argmin` and a
+    gather. Its derivative is that of the selected obstacle's entries, as for
+    `argmin` plus indexing.
+
+    Args:
+        clear, ox, oy: `[K]` clearance and centre offset `o - x` of each obstacle.
+
+    Returns:
+        `(R, ox*, oy*)`, scalars of the selected obstacle.
+    """
+    return _nearest_reduce(clear, ox, oy, with_index=False)
+
+
+@nearest.defjvp
+def _nearest_jvp(primals, tangents):
+    *out, k = _nearest_reduce(*primals, with_index=True)
+    onehot = jnp.arange(primals[0].shape[0]) == k
+    dout = [jnp.sum(jnp.where(onehot, t, jnp.zeros_like(t))) for t in tangents]
+    return tuple(out), tuple(dout)
+
+
+class Geometry(NamedTuple):
+    """The position-dependent vectors behind an `Observation` (see `geometry`)."""
+
+    tx: jax.Array  # [] target - x
+    ty: jax.Array
+    ox: jax.Array  # [K] obstacle centre - x
+    oy: jax.Array
+    q: jax.Array  # [K] squared centre distance
+    raw: jax.Array  # [K] clearance before the FAR cap
+    R: jax.Array  # [] nearest clearance (capped at FAR)
+    wx: jax.Array  # [] centre offset of the nearest obstacle
+    wy: jax.Array
+
+
+def geometry(pos, target, centers, offset) -> Geometry:
+    """The obstacle pass of `observe`: offsets, distances and the nearest obstacle.
+
+    Split from `assemble` so that the integrator can run this part as array code
+    (one fused reduction over the obstacles) and the rest, with the controller,
+    through `jaxnav.robots.scalarized`.
+    """
+    px, py = pos[0], pos[1]
+    ox, oy = centers[:, 0] - px, centers[:, 1] - py  # [K]
+    q = ox * ox + oy * oy
+    dist = jnp.sqrt(q)  # hardware sqrt: cheaper here than q * rsqrt(q) (measured)
+    raw = dist - offset  # about FAR + |o - x| for masked slots
+    R, wx, wy = nearest(raw, ox, oy)
+    R = jnp.minimum(R, FAR)  # exactly FAR when every slot is masked
+    return Geometry(tx=target[0] - px, ty=target[1] - py, ox=ox, oy=oy, q=q, raw=raw, R=R, wx=wx, wy=wy)
+
+
+def assemble(g: Geometry, d_max) -> Observation:
+    """The `Observation` of a `Geometry`: unit vectors, clearances, `d_max`."""
+    d2 = g.tx * g.tx + g.ty * g.ty
+    inv_d = fastmath.rsqrt(d2)
+    d = d2 * inv_d
+    u = jnp.stack([g.tx * inv_d, g.ty * inv_d])
+    inv_w = fastmath.rsqrt(g.wx * g.wx + g.wy * g.wy)
+    w = jnp.stack([g.wx * inv_w, g.wy * inv_w])
+    inv_q = fastmath.rsqrt(g.q)
+    away = jnp.stack([-g.ox * inv_q, -g.oy * inv_q], axis=-1)
+    clearance = jnp.minimum(g.raw, FAR)  # exactly FAR for masked slots
+    return Observation(d=d, u=u, R=g.R, w=w, clearance=clearance, away=away, d_max=jnp.asarray(d_max, d.dtype))
+
+
+def observe(pos, target, centers, radii, mask, robot_radius, d_max, *, offset=None) -> Observation:
     """Nearest-obstacle features of DESIGN.md section 2 for one position.
+
+    Written component by component, with `jaxnav.fastmath.rsqrt` for the unit
+    vectors: in float32 every operation here is a multiply, add or compare, so
+    XLA fuses the whole observation and controller into one loop.
 
     Args:
         pos: `[2]` robot (gripper) position.
@@ -75,20 +185,11 @@ def observe(pos, target, centers, radii, mask, robot_radius, d_max) -> Observati
         mask: `[K]` bool, real obstacles.
         robot_radius: `rt`.
         d_max: turning distance, passed through to the controller.
+        offset: optional `clearance_offset(radii, mask, robot_radius)`, precomputed.
 
     Returns:
         An `Observation`.
     """
-    to_t = target - pos
-    d = jnp.sqrt(to_t[0] ** 2 + to_t[1] ** 2)
-    u = to_t / d
-    to_o = centers - pos  # [K, 2]
-    dist = jnp.sqrt(to_o[:, 0] ** 2 + to_o[:, 1] ** 2)  # [K]
-    clearance = jnp.where(mask, dist - radii - robot_radius, FAR)
-    k = jnp.argmin(clearance)
-    # A one-hot sum rather than a gather: it vectorises over the batch on CPU.
-    onehot = jnp.arange(clearance.shape[0]) == k
-    R = jnp.sum(jnp.where(onehot, clearance, 0.0))
-    w = jnp.sum(jnp.where(onehot[:, None], to_o, 0.0), axis=0) / jnp.sum(jnp.where(onehot, dist, 0.0))
-    away = -to_o / dist[:, None]
-    return Observation(d=d, u=u, R=R, w=w, clearance=clearance, away=away, d_max=jnp.asarray(d_max, d.dtype))
+    if offset is None:
+        offset = clearance_offset(radii, mask, robot_radius)
+    return assemble(geometry(pos, target, centers, offset), d_max)

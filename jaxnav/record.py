@@ -327,7 +327,9 @@ class SliderRecorder:
         for c, r, m in zip(centers, radii, mask):
             if m:
                 ax.add_patch(Circle(c, r, color="0.45"))
-                ax.add_patch(Circle(c, r + float(self.cfg.robot_radius) + float(self.cfg.d_max), fill=False, ls=":", color="0.7"))
+                ax.add_patch(
+                    Circle(c, r + float(self.cfg.robot_radius) + float(self.cfg.d_max), fill=False, ls=":", color="0.7")
+                )
         ax.add_patch(Circle(target, float(self.cfg.target_radius), color="tab:green", alpha=0.5))
         ax.plot(*start, "k^", ms=6)
         (self._trail_line,) = ax.plot(*self.pos, "-", color="tab:blue", lw=1)

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 
 class ButcherTableau(NamedTuple):
@@ -42,7 +43,16 @@ def _axpy(y, dt, coeffs, ks):
             acc = acc + c * k
         return y_leaf + dt * acc
 
-    return jax.tree.map(combine, y, *[k for _, k in terms])
+    def combine_leaf(y_leaf, *k_leaves):
+        if jnp.iscomplexobj(y_leaf) and not jnp.iscomplexobj(dt):
+            # Real coefficients times complex stages, one component at a time: a complex
+            # product by a real number costs 4 multiplies and 2 adds otherwise.
+            re = combine(jnp.real(y_leaf), *[jnp.real(k) for k in k_leaves])
+            im = combine(jnp.imag(y_leaf), *[jnp.imag(k) for k in k_leaves])
+            return jax.lax.complex(re, im)
+        return combine(y_leaf, *k_leaves)
+
+    return jax.tree.map(combine_leaf, y, *[k for _, k in terms])
 
 
 def rk_step(tableau: ButcherTableau, f: Callable, y, dt, k1=None):

@@ -1,13 +1,23 @@
 """Training ANN1 and ANN2: minibatch optax (Adam by default), the paper's rule, vmapped sweeps.
 
 Every training here is a sweep: `N` networks with one hidden layer, trained at
-once under `jax.vmap`. Each network has its own seed (initial weights), learning
-rate and hidden width; widths are padded to the largest one and the extra units
-masked out (their activations are multiplied by 0, so they neither contribute
-nor learn), which makes the whole sweep one compilation. A single training is
-the sweep with `N = 1`. All networks of a sweep see the same minibatch order
-(drawn from `TrainConfig.seed`), so a sweep entry and the single training with
-the same settings take the same steps.
+once in one compiled program. Each network has its own seed (initial weights),
+learning rate and hidden width. Parameters are stacked along a leading network
+axis and padded to the largest width; padded units start at zero and are
+masked out (they neither contribute nor learn), which makes the whole sweep one
+compilation. A single training is the sweep with `N = 1`. All networks of a
+sweep see the same minibatch order (drawn from `TrainConfig.seed`), so a sweep
+entry and the single training with the same settings take the same steps (up
+to float rounding).
+
+How the sweep is computed: the networks are independent, so the gradient of the
+sum of their losses is every network's own gradient, and Adam's update is
+elementwise, so one optax update of the stacked parameters is every network's
+own update; the per-network learning rate scales it. The minibatch is shared,
+so the forward pass is two `einsum`s with the network axis leading (written out
+rather than `jax.vmap`-ed: about twice as fast on a CPU), and networks of equal
+width are computed on their own units only (no work on padding). The paper's
+per-sample rule is `vmap`-ed over the networks.
 
 The optimisers are
 
@@ -42,7 +52,7 @@ from jaxnav.data import Dataset, split
 from jaxnav.errors import JaxnavError
 from jaxnav.mlp import MLPController, check_encoding
 from jaxnav.netfile import atomic_write_bytes, atomic_write_text
-from jaxnav.nn import activation, activation_derivative, fit_scaling, make_net, mlp_apply, unpad_hidden
+from jaxnav.nn import activation, activation_derivative, fit_scaling, make_net, mlp_apply, net_apply, unpad_hidden
 
 OPTIMIZERS = ("adam", "sgd", "paper")
 SCHEDULES = ("constant", "cosine", "exponential")
@@ -75,7 +85,8 @@ class TrainConfig:
         literal_delta: for the paper's rule, evaluate the output derivative at the
             printed double sum (see `paper_rule_update`).
         use_bias: for the paper's rule, also update the biases (the paper has none).
-        val_chunk: validation samples per compiled call.
+        val_chunk: at most this many validation samples per compiled call (fewer
+            for wide sweeps, so that the activations stay cache-sized).
     """
 
     epochs: int = 30
@@ -268,30 +279,49 @@ def grid(widths, lrs, seeds) -> tuple[list, list, list]:
     return ws, ls, ss
 
 
+def _init_one(key, width, n_in: int, max_width: int, n_out: int):
+    k1, k2 = jax.random.split(key)
+    units = jnp.arange(max_width)
+    # One key per hidden unit, so a unit's initial weights do not depend on the padding.
+    w1 = jax.vmap(lambda j: jax.random.normal(jax.random.fold_in(k1, j), (n_in,)))(units).T / np.sqrt(n_in)
+    w2 = jax.vmap(lambda j: jax.random.normal(jax.random.fold_in(k2, j), (n_out,)))(units)
+    keep = (units < width).astype(w1.dtype)
+    w1 = w1 * keep[None, :]
+    w2 = w2 * keep[:, None] / jnp.sqrt(width.astype(w1.dtype))
+    return [(w1, jnp.zeros((max_width,), w1.dtype)), (w2, jnp.zeros((n_out,), w1.dtype))]
+
+
+@partial(jax.jit, static_argnames=("n_in", "max_width", "n_out"))
+def _init_stack(seeds, widths, n_in: int, max_width: int, n_out: int):
+    keys = jax.vmap(jax.random.key)(seeds)
+    return jax.vmap(lambda k, w: _init_one(k, w, n_in, max_width, n_out))(keys, widths)
+
+
 def init_padded(seed: int, n_in: int, width: int, max_width: int, n_out: int = 1):
     """Initial parameters of a width-`width` network padded to `max_width` units.
 
-    The first `width` units are LeCun-normal (`N(0, 1/fan_in)`), the rest zero, so
-    the padded network computes exactly what the unpadded one would.
+    The first `width` units are LeCun-normal (`N(0, 1/fan_in)`, each unit drawn
+    from its own key), the rest zero, so the padded network computes exactly
+    what the unpadded one would, and starts from the same weights.
     """
-    k1, k2 = jax.random.split(jax.random.key(int(seed)))
-    w1 = jax.random.normal(k1, (n_in, width)) / np.sqrt(n_in)
-    w2 = jax.random.normal(k2, (width, n_out)) / np.sqrt(width)
-    pad = max_width - width
-    w1 = jnp.pad(w1, ((0, 0), (0, pad)))
-    w2 = jnp.pad(w2, ((0, pad), (0, 0)))
-    return [(w1, jnp.zeros((max_width,))), (w2, jnp.zeros((n_out,)))]
+    p = _init_stack(jnp.asarray([seed], jnp.uint32), jnp.asarray([width], jnp.int32), n_in, max_width, n_out)
+    return jax.tree.map(lambda a: a[0], p)
 
 
-def _schedule(name: str, total_steps: int):
-    total = max(1, int(total_steps))
+def schedule_multiplier(name: str, step, total_steps):
+    """Learning-rate multiplier at `step` of `total_steps` (both may be traced).
+
+    "constant": 1; "cosine": from 1 down to 0.01 along half a cosine;
+    "exponential": `0.01 ** (step / total_steps)`.
+    """
+    frac = jnp.clip(jnp.asarray(step, jnp.float32) / jnp.maximum(jnp.asarray(total_steps, jnp.float32), 1.0), 0, 1)
     if name == "constant":
-        return optax.constant_schedule(1.0)
+        return jnp.ones_like(frac)
     if name == "cosine":
-        return optax.cosine_decay_schedule(1.0, total, alpha=0.01)
+        return 0.01 + 0.99 * 0.5 * (1.0 + jnp.cos(jnp.pi * frac))
     if name == "exponential":
-        return optax.exponential_decay(1.0, total, 0.01)
-    raise JaxnavError(f"schedule: unknown {name!r}")
+        return 0.01**frac
+    raise JaxnavError(f"schedule: unknown {name!r}, expected one of {list(SCHEDULES)}")
 
 
 def _base_transform(name: str):
@@ -300,6 +330,43 @@ def _base_transform(name: str):
     if name in ("sgd", "paper"):
         return optax.identity()
     raise JaxnavError(f"optimizer: unknown {name!r}")
+
+
+def _stacked_forward(params, x, acts, groups):
+    """Outputs `[N, B, q]` of `N` stacked one-hidden-layer networks on one shared batch `x: [B, n]`.
+
+    Params are `[(w1 [N, n, M], b1 [N, M]), (w2 [N, M, q], b2 [N, q])]`, padded to the
+    largest width `M`. `groups` is a static tuple of `(lo, hi, width)`: networks
+    `lo:hi` have hidden width `width` and are computed on their first `width`
+    units only, so padded units cost nothing (they get zero gradient and stay zero).
+    Written without `vmap`, with the network axis leading every intermediate
+    (`[N, B, M]`): on a 2-core CPU this ran about twice as fast as the vmapped
+    per-network loss and eight times as fast as a `[B, N, M]` layout.
+    """
+    (w1, b1), (w2, b2) = params
+    outs = []
+    for lo, hi, m in groups:
+        z = jnp.einsum("bi,nim->nbm", x, w1[lo:hi, :, :m]) + b1[lo:hi, None, :m]
+        h = activation(acts[0])(z)
+        outs.append(activation(acts[1])(jnp.einsum("nbm,nmq->nbq", h, w2[lo:hi, :m]) + b2[lo:hi, None, :]))
+    return outs[0] if len(outs) == 1 else jnp.concatenate(outs, axis=0)
+
+
+def _stacked_losses(params, x, y, acts, groups):
+    """`(sum over networks, [N] per-network mean squared errors)` on one batch."""
+    per = jnp.mean((_stacked_forward(params, x, acts, groups) - y[None]) ** 2, axis=(1, 2))
+    return jnp.sum(per), per
+
+
+def width_groups(widths) -> tuple:
+    """`(lo, hi, width)` runs of equal widths (networks sorted by width)."""
+    widths = [int(w) for w in widths]
+    groups, lo = [], 0
+    for i in range(1, len(widths) + 1):
+        if i == len(widths) or widths[i] != widths[lo]:
+            groups.append((lo, i, widths[lo]))
+            lo = i
+    return tuple(groups)
 
 
 def _mse(params, mask, x, y, acts):
@@ -314,43 +381,70 @@ def _metric_of(pred, y, metric: str):
     return jnp.abs(pred - y).mean(-1)
 
 
-@partial(jax.jit, static_argnames=("acts", "metric"))
-def _val_chunk(params, masks, x, y, w, acts, metric):
+@partial(jax.jit, static_argnames=("acts", "metric", "groups"))
+def _val_chunk(params, x, y, w, acts, metric, groups):
     """Sums of squared error and metric over one validation chunk, per network."""
-
-    def one(p, m):
-        pred = mlp_apply(p, x, acts[0], acts[1], hidden_mask=m)
-        se = jnp.sum(((pred - y) ** 2).mean(-1) * w)
-        mt = jnp.sum(_metric_of(pred, y, metric) * w)
-        return se, mt
-
-    return jax.vmap(one)(params, masks)
+    pred = _stacked_forward(params, x, acts, groups)  # [N, B, q]
+    se = jnp.sum(((pred - y[None]) ** 2).mean(-1) * w[None], axis=1)
+    mt = jnp.sum(jax.vmap(lambda p: _metric_of(p, y, metric))(pred) * w[None], axis=1)
+    return se, mt
 
 
-def _validate(params, masks, x_val, y_val, acts, metric, chunk):
+def _validate(params, groups, x_val, y_val, acts, metric, chunk):
     n = x_val.shape[0]
+    n_nets = groups[-1][1]
     if n == 0:
-        k = masks.shape[0]
-        return np.full(k, np.nan), np.full(k, np.nan)
-    chunk = int(min(chunk, n))
+        return np.full(n_nets, np.nan), np.full(n_nets, np.nan)
+    # Keep the [networks, chunk, width] activations near 1M elements (a few MB, cache-sized):
+    # one big chunk for all 32 networks of a sweep is several times slower than small ones.
+    units = sum((hi - lo) * m for lo, hi, m in groups)
+    chunk = int(min(chunk, n, max(256, 2**20 // max(1, units))))
     se = mt = 0.0
     for lo in range(0, n, chunk):
         hi = min(n, lo + chunk)
-        idx = np.arange(lo, lo + chunk)
-        w = (idx < hi).astype(np.float32)
-        idx = np.minimum(idx, n - 1)
-        a, b = _val_chunk(params, masks, x_val[idx], y_val[idx], jnp.asarray(w), acts, metric)
+        if lo == 0 and hi == n:
+            xs, ys, w = x_val, y_val, jnp.ones((n,), jnp.float32)
+        else:
+            idx = np.arange(lo, lo + chunk)
+            w = jnp.asarray((idx < hi).astype(np.float32))
+            idx = np.minimum(idx, n - 1)
+            xs, ys = x_val[idx], y_val[idx]
+        a, b = _val_chunk(params, xs, ys, w, acts, metric, groups)
         se, mt = se + a, mt + b
     return np.asarray(se) / n, np.asarray(mt) / n
 
 
-@partial(jax.jit, static_argnames=("acts", "optimizer", "schedule", "total_steps", "batch_size", "literal", "bias"))
+@jax.jit
+def _keep_better(better, new, old):
+    return jax.tree.map(lambda a, b: jnp.where(better.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
+@partial(jax.jit, static_argnames=("acts", "optimizer", "schedule", "batch_size", "literal", "bias", "groups"))
 def _epoch(
-    params, opt_state, step, masks, lrs, x, y, order_key, *, acts, optimizer, schedule, total_steps, batch_size, literal, bias
+    params,
+    opt_state,
+    step,
+    total_steps,
+    masks,
+    lrs,
+    x,
+    y,
+    order_key,
+    *,
+    acts,
+    optimizer,
+    schedule,
+    batch_size,
+    literal,
+    bias,
+    groups,
 ):
-    """One epoch for every network of the sweep: returns new params, state, step and mean losses."""
+    """One epoch for every network of the sweep: new params, state, step, mean losses, lr multiplier."""
     n = x.shape[0]
-    sched = _schedule(schedule, total_steps)
+
+    def sched(k):
+        return schedule_multiplier(schedule, k, total_steps)
+
     if optimizer == "paper":
         order = jax.random.permutation(order_key, n)
 
@@ -360,12 +454,14 @@ def _epoch(
             xi, yi = x[i], y[i]
             loss = jax.vmap(lambda q, m: _mse(q, m, xi[None], yi[None], acts))(p, masks)
             p = jax.vmap(
-                lambda q, m, e: paper_rule_update(q, xi, yi, e, acts, literal_delta=literal, use_bias=bias, hidden_mask=m)
+                lambda q, m, e: paper_rule_update(
+                    q, xi, yi, e, acts, literal_delta=literal, use_bias=bias, hidden_mask=m
+                )
             )(p, masks, eta)
             return (p, k + 1), loss
 
         (params, step), losses = jax.lax.scan(sample_step, (params, step), order)
-        return params, opt_state, step, losses.mean(0)
+        return params, opt_state, step, losses.mean(0), sched(step)
 
     tx = _base_transform(optimizer)
     n_batches = n // batch_size
@@ -374,18 +470,17 @@ def _epoch(
     def batch_step(carry, idx):
         p, s, k = carry
         xb, yb = x[idx], y[idx]
-
-        def one(q, st, m, lr):
-            loss, g = jax.value_and_grad(_mse)(q, m, xb, yb, acts)
-            u, st = tx.update(g, st, q)
-            q = jax.tree.map(lambda a, b: a - lr * sched(k) * b, q, u)
-            return q, st, loss
-
-        p, s, loss = jax.vmap(one)(p, s, masks, lrs)
-        return (p, s, k + 1), loss
+        mult = sched(k)
+        # The networks are independent, so the gradient of the sum of their losses is
+        # each network's own gradient; Adam is elementwise, so one update of the stacked
+        # parameters is every network's own update.
+        (_, losses), g = jax.value_and_grad(_stacked_losses, has_aux=True)(p, xb, yb, acts, groups)
+        u, s = tx.update(g, s, p)
+        p = jax.tree.map(lambda a, b: a - (lrs * mult).reshape((-1,) + (1,) * (a.ndim - 1)) * b, p, u)
+        return (p, s, k + 1), losses
 
     (params, opt_state, step), losses = jax.lax.scan(batch_step, (params, opt_state, step), order)
-    return params, opt_state, step, losses.mean(0)
+    return params, opt_state, step, losses.mean(0), sched(step)
 
 
 def train_networks(
@@ -415,7 +510,7 @@ def train_networks(
         activations: (hidden, output), e.g. `ANN1_ACTIVATIONS` or `ANN2_ACTIVATIONS`.
         metric: "accuracy" (labels in {-1, 0, 1}) or "mae" for the per-epoch validation metric.
         config: a `TrainConfig`.
-        progress: None, True (a line per epoch on stderr) or `callable(epoch, history_row)`.
+        progress: None, True (a line per epoch on stderr) or `callable(epoch, history_row, metric)`.
 
     Returns:
         A `SweepResult`.
@@ -427,36 +522,44 @@ def train_networks(
     acts = tuple(activations)
     for a in acts:
         activation(a)
-    widths, lrs, seeds = broadcast_settings(widths, config.lr if lrs is None else lrs, config.seed if seeds is None else seeds)
-    x = jnp.asarray(x_train, jnp.float32)
-    y = jnp.asarray(y_train, jnp.float32)
+    widths, lrs, seeds = broadcast_settings(
+        widths, config.lr if lrs is None else lrs, config.seed if seeds is None else seeds
+    )
+    x = np.asarray(x_train, np.float32)
+    y = np.asarray(y_train, np.float32)
     if y.ndim == 1:
         y = y[:, None]
-    if x.ndim != 2 or y.shape[0] != x.shape[0]:
+    if x.ndim != 2 or y.ndim != 2 or y.shape[0] != x.shape[0]:
         raise JaxnavError(f"x_train, y_train: need [n, n_in] and [n] or [n, q], got {x.shape} and {y.shape}")
     if x.shape[0] == 0:
         raise JaxnavError("x_train: the training set is empty")
-    if not (bool(jnp.all(jnp.isfinite(x))) and bool(jnp.all(jnp.isfinite(y)))):
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
         raise JaxnavError("x_train, y_train: non-finite values")
     bs = int(min(config.batch_size, x.shape[0]))
     if x_val is None:
         xv, yv = x[:0], y[:0]
     else:
-        xv = jnp.asarray(x_val, jnp.float32)
-        yv = jnp.asarray(y_val, jnp.float32)
+        xv = np.asarray(x_val, np.float32)
+        yv = np.asarray(y_val, np.float32)
         yv = yv[:, None] if yv.ndim == 1 else yv
+        if xv.ndim != 2 or xv.shape[1] != x.shape[1] or yv.shape != (xv.shape[0], y.shape[1]):
+            raise JaxnavError(f"x_val, y_val: shapes {xv.shape}, {yv.shape} do not match the training set")
+    x, y, xv, yv = (jnp.asarray(a) for a in (x, y, xv, yv))
     n_in, n_out = x.shape[1], y.shape[1]
     max_w = int(widths.max())
-    inits = [init_padded(s, n_in, int(w), max_w, n_out) for s, w in zip(seeds, widths)]
-    params = jax.tree.map(lambda *a: jnp.stack(a), *inits)
-    masks = jnp.asarray(np.arange(max_w)[None, :] < widths[:, None], jnp.float32)
-    lr_arr = jnp.asarray(lrs, jnp.float32)
+    # Internally the networks are sorted by width, so that each run of equal widths is
+    # computed on its own units only; the results are put back in the caller's order.
+    perm = np.argsort(widths, kind="stable")
+    inv = np.argsort(perm)
+    groups = width_groups(widths[perm])
+    params = _init_stack(jnp.asarray(seeds[perm], jnp.uint32), jnp.asarray(widths[perm], jnp.int32), n_in, max_w, n_out)
+    masks = jnp.asarray(np.arange(max_w)[None, :] < widths[perm][:, None], jnp.float32)
+    lr_arr = jnp.asarray(lrs[perm], jnp.float32)
     tx = _base_transform(config.optimizer)
-    opt_state = jax.vmap(tx.init)(params)
+    opt_state = tx.init(params)  # elementwise state of the stacked parameters
     per_epoch = x.shape[0] if config.optimizer == "paper" else x.shape[0] // bs
-    total = per_epoch * int(config.epochs)
+    total = jnp.asarray(per_epoch * int(config.epochs), jnp.int32)
     step = jnp.zeros((), jnp.int32)
-    sched = _schedule(config.schedule, total)
     order_root = jax.random.key(int(config.seed) + 7919)
     if progress is True:
         progress = _print_progress
@@ -467,10 +570,11 @@ def train_networks(
     epoch_times = []
     for e in range(int(config.epochs)):
         te = time.perf_counter()
-        params, opt_state, step, tl = _epoch(
+        params, opt_state, step, tl, mult = _epoch(
             params,
             opt_state,
             step,
+            total,
             masks,
             lr_arr,
             x,
@@ -479,30 +583,30 @@ def train_networks(
             acts=acts,
             optimizer=config.optimizer,
             schedule=config.schedule,
-            total_steps=total,
             batch_size=bs,
             literal=bool(config.literal_delta),
             bias=bool(config.use_bias),
+            groups=groups,
         )
-        tl = np.asarray(tl)
-        vl, vm = _validate(params, masks, xv, yv, acts, metric, config.val_chunk)
+        tl = np.asarray(tl)[inv]
+        vl, vm = _validate(params, groups, xv, yv, acts, metric, config.val_chunk)
+        vl, vm = vl[inv], vm[inv]
         epoch_times.append(time.perf_counter() - te)
         sel = vl if xv.shape[0] else tl
         sel = np.where(np.isfinite(sel), sel, np.inf)
         better = sel < best_loss if config.keep_best else np.ones(len(widths), bool)
-        if better.any():
-            b = jnp.asarray(better)
-            best_params = jax.tree.map(
-                lambda new, old: jnp.where(b.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), params, best_params
-            )
-            best_loss = np.where(better, sel, best_loss)
-            best_epoch = np.where(better, e + 1, best_epoch)
+        if better.all():
+            best_params = params
+        elif better.any():
+            best_params = _keep_better(jnp.asarray(better[perm]), params, best_params)
+        best_loss = np.where(better, sel, best_loss)
+        best_epoch = np.where(better, e + 1, best_epoch)
         row = dict(
             epoch=e + 1,
             train_loss=tl,
             val_loss=vl,
             val_metric=vm,
-            lr_multiplier=float(sched(int(step))),
+            lr_multiplier=float(mult),
             seconds=time.perf_counter() - t0,
         )
         for k, v in row.items():
@@ -511,6 +615,9 @@ def train_networks(
             progress(e + 1, row, metric)
     history = {k: np.asarray(v) for k, v in hist.items()}
     compile_s = max(0.0, epoch_times[0] - epoch_times[1]) if len(epoch_times) > 1 else float("nan")
+    if not np.array_equal(perm, np.arange(perm.size)):
+        idx = jnp.asarray(inv)
+        best_params = jax.tree.map(lambda a: a[idx], best_params)
     return SweepResult(
         params=best_params,
         widths=widths,
@@ -586,8 +693,6 @@ def evaluate_networks(ctl: MLPController, ds: Dataset, chunk: int = 65536) -> di
 
 @jax.jit
 def _apply_both(ctl: MLPController, x):
-    from jaxnav.nn import net_apply
-
     y1 = net_apply(ctl.ann1, x, *ctl.act1)[:, 0]
     y2 = net_apply(ctl.ann2, x, *ctl.act2)[:, 0]
     return y1, y2
@@ -646,7 +751,6 @@ def train_controller(
     xv = (val.inputs(encoding) - offset) / scale
     if progress is True:
         progress = _print_progress
-    lab = (lambda name: (lambda e, row, metric: progress(e, row, metric) or None)) if progress else None
     if progress:
         print("ANN1 (direction):", file=sys.stderr, flush=True)
     r1 = train_networks(
@@ -658,7 +762,7 @@ def train_controller(
         activations=ANN1_ACTIVATIONS,
         metric="accuracy",
         config=config,
-        progress=lab and lab("ann1"),
+        progress=progress,
     )
     sel2 = np.ones(train.n, bool) if config.ann2_samples == "all" else train.direction != 0
     sel2v = np.ones(val.n, bool) if config.ann2_samples == "all" else val.direction != 0
@@ -675,7 +779,7 @@ def train_controller(
         activations=ANN2_ACTIVATIONS,
         metric="mae",
         config=config,
-        progress=lab and lab("ann2"),
+        progress=progress,
     )
     ctl = MLPController(
         ann1=make_net(r1.network(0), offset, scale),
@@ -729,11 +833,7 @@ def save_history(rows: list[dict], json_path=None, csv_path=None) -> None:
 
 def plot_history(rows: list[dict], path, title: str = "") -> None:
     """Plots training and validation loss per epoch (log scale) for each network to a PNG."""
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
-        pass
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # no pyplot: works under any backend, no window
 
     fig = Figure(figsize=(7, 4))
     ax = fig.add_subplot(1, 1, 1)

@@ -71,10 +71,11 @@ def test_hidden_mask_equals_unpadded_network():
     ]
     mask = jnp.array([1, 1, 1, 1, 0, 0], jnp.float32)
     x = jax.random.normal(jax.random.key(6), (20, 3))
+    apply = jax.jit(mlp_apply, static_argnums=(2, 3))
     for acts in (("tanh", "tanh"), ("sigmoid", "sigmoid")):
-        np.testing.assert_allclose(mlp_apply(padded, x, *acts, hidden_mask=mask), mlp_apply(small, x, *acts), rtol=1e-6)
+        np.testing.assert_allclose(apply(padded, x, *acts, hidden_mask=mask), apply(small, x, *acts), rtol=1e-6)
     # masked units get no gradient
-    g = jax.grad(lambda p: mlp_apply(p, x, hidden_mask=mask).sum())(padded)
+    g = jax.jit(jax.grad(lambda p: mlp_apply(p, x, hidden_mask=mask).sum()))(padded)
     assert np.all(np.asarray(g[0][0])[:, 4:] == 0) and np.all(np.asarray(g[1][0])[4:] == 0)
     unp = unpad_hidden(padded, 4)
     np.testing.assert_array_equal(unp[0][0], w1)
@@ -90,8 +91,7 @@ def test_scaling():
     off, sc = fit_scaling(x, "range", [(0, 10), (-1, 1), (-4, 0)])
     np.testing.assert_allclose(off, [5, 0, -2])
     np.testing.assert_allclose(sc, [5, 1, 2])
-    off, sc = fit_scaling(np.ones((10, 2)), "standard")
-    assert np.all(sc == 1)
+    assert np.all(fit_scaling(np.ones((10, 2)), "standard")[1] == 1)
     with pytest.raises(JaxnavError):
         fit_scaling(x, "range", [(0, 1)])
     with pytest.raises(JaxnavError):
