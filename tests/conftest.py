@@ -64,7 +64,7 @@ def cfg() -> jaxnav.SimConfig:
 @pytest.fixture(scope="session")
 def sampled_ws() -> jaxnav.Workspace:
     """Eight sampled workspaces with 0 to 4 obstacles, shape [8, 4]."""
-    return jaxnav.sample_workspaces(jax.random.key(0), 8, SMALL_WS_CONFIG)
+    return jaxnav.sample_workspaces(jax.random.key(1), 8, SMALL_WS_CONFIG)
 
 
 @pytest.fixture(scope="session")

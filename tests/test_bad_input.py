@@ -297,7 +297,7 @@ def test_request_that_passes_the_checks_but_cannot_be_drawn_says_so():
     c = jaxnav.WorkspaceConfig(
         n_obstacles=(1, 1), radius_range=(11.0, 11.0), clearance=12.0, candidates=4, max_rounds=2
     )
-    with pytest.raises(jaxnav.JaxnavError, match=r"4 of 4 workspaces could not be drawn after 2 rounds.*too dense"):
+    with pytest.raises(jaxnav.JaxnavError, match=r"4 workspaces could not be drawn after 2 rounds.*too dense"):
         jaxnav.sample_workspaces(jax.random.key(0), 4, c)
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import jaxnav
+from jaxnav.observe import FAR
 
 S = jaxnav.Status
 PER_EPISODE = ("status", "time", "path_length", "min_clearance", "final_distance", "max_abs_eps", "max_lyapunov_rise")
@@ -75,11 +76,16 @@ def test_evaluate_matches_rollout_and_chunking_does_not_matter(sampled_ws, cfg, 
     whole = jaxnav.evaluate(sampled_ws, jaxnav.TeacherController(), cfg)
     np.testing.assert_array_equal(whole.episodes.status, np.asarray(teacher_out.status))
     for name in PER_EPISODE + ("d0", "t_star"):
-        assert_close(getattr(whole.episodes, name), getattr(teacher_out, name))
+        ref = np.asarray(getattr(teacher_out, name))
+        if name == "min_clearance":  # the summary reports "no obstacle" as an infinite clearance
+            ref = np.where(ref >= FAR / 2, np.inf, ref)
+        assert_close(getattr(whole.episodes, name), ref)
     chunked = jaxnav.evaluate(sampled_ws, jaxnav.TeacherController(), cfg, chunk_size=3)  # 3 + 3 + 2 (padded)
+    # Same statuses; floats may differ in the last bit, since XLA vectorises a 3-wide and an 8-wide
+    # batch differently (the same chunk size always gives the same bits, which resuming relies on).
+    np.testing.assert_array_equal(chunked.episodes.status, whole.episodes.status)
     for name in whole.episodes._fields:
-        np.testing.assert_array_equal(getattr(chunked.episodes, name), getattr(whole.episodes, name))
-    assert chunked.to_dict() == whole.to_dict()
+        assert_close(getattr(chunked.episodes, name), getattr(whole.episodes, name))
 
 
 def test_saved_instants_and_freezing(sampled_ws, cfg, teacher_out):
@@ -161,8 +167,10 @@ def test_numerical_is_counted_without_poisoning_medians(nan_ws, cfg):
     assert s.numerical_rate == 0.5 and s.success_rate == 0.5
     ep = s.episodes
     ok = ep.status != S.NUMERICAL
-    for name in ("time_ratio_median", "path_length_ratio_median", "final_distance_median", "min_clearance_median"):
+    for name in ("time_ratio_median", "path_length_ratio_median", "final_distance_median"):
         assert math.isfinite(getattr(s, name)), name
+    # Obstacle-free workspaces: the clearance is infinite, reported as NaN (JSON null), never as a placeholder.
+    assert not math.isfinite(s.min_clearance_median) and s.to_dict()["min_clearance_median"] is None
     assert s.final_distance_median == pytest.approx(float(np.median(ep.final_distance[ok])))
     assert s.time_ratio_median == pytest.approx(1.0, abs=1e-4)  # the two clean, straight episodes
     assert s.path_length_ratio_median == pytest.approx(1.0, abs=1e-5)
