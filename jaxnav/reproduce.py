@@ -46,15 +46,16 @@ class Preset:
     encoding: str
     horizon_factor: float  # evaluation horizon in units of the slowest obstacle-free t*
     n_claims: int  # obstacle-free episodes for the claims
+    paper_epochs: int  # epochs for the networks trained on the paper's ten workspaces
 
 
 PRESETS = {
-    "quick": Preset(n_eval=1000, n_teach=100, width=10, epochs=6, batch_size=512, encoding="relative",
-                    horizon_factor=2.0, n_claims=64),
-    "default": Preset(n_eval=10_000, n_teach=400, width=10, epochs=10, batch_size=512, encoding="relative",
-                      horizon_factor=2.0, n_claims=256),
-    "full": Preset(n_eval=100_000, n_teach=4000, width=16, epochs=30, batch_size=1024, encoding="relative",
-                   horizon_factor=3.0, n_claims=1024),
+    "quick": Preset(n_eval=1000, n_teach=256, width=32, epochs=10, batch_size=256, encoding="relative",
+                    horizon_factor=2.0, n_claims=64, paper_epochs=60),
+    "default": Preset(n_eval=10_000, n_teach=1024, width=32, epochs=20, batch_size=256, encoding="relative",
+                      horizon_factor=2.0, n_claims=256, paper_epochs=300),
+    "full": Preset(n_eval=100_000, n_teach=4096, width=64, epochs=30, batch_size=512, encoding="relative",
+                   horizon_factor=3.0, n_claims=1024, paper_epochs=300),
 }
 
 SUMMARY_COLUMNS = ("success_rate", "collision_rate", "out_of_bounds_rate", "joint_limit_rate", "timeout_rate",
@@ -336,7 +337,7 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     plot_history(rows, fig_dir / "training_loss.png", title=f"ANN1 + ANN2, width {pr.width}, {pr.encoding} encoding")
     results["training"] = {"held_out": evaluate_networks(mlp, val_ds)}
     # The paper's own setting: ten workspaces, paper encoding.
-    rep10 = train_controller(paper_ds, width=pr.width, encoding="paper", config=tc)
+    rep10 = train_controller(paper_ds, width=pr.width, encoding="paper", config=tc.replace(epochs=pr.paper_epochs))
     mlp10 = rep10.controller
     save_mlp(out / "mlp_paper10.npz", mlp10, {"preset": preset, "seed": seed})
     results["training"]["paper10_held_out"] = evaluate_networks(mlp10, val_ds)

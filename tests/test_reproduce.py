@@ -8,7 +8,7 @@ import pytest
 from jaxnav import reproduce
 from jaxnav.cli import main
 
-TINY = dataclasses.replace(reproduce.PRESETS["quick"], n_eval=96, n_teach=12, epochs=2, n_claims=16)
+TINY = dataclasses.replace(reproduce.PRESETS["quick"], n_eval=96, n_teach=12, epochs=2, n_claims=16, paper_epochs=2)
 
 
 @pytest.fixture()
