@@ -33,6 +33,13 @@ def _same(a, b):
         np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]), err_msg=k)
 
 
+def _equal_up_to_vector_width(a, b):
+    """Same statuses; floats equal up to the last bits that XLA's vectorisation width may change."""
+    np.testing.assert_array_equal(np.asarray(a["status"]), np.asarray(b["status"]))
+    for k in EPISODE_FIELDS:
+        np.testing.assert_allclose(np.asarray(a[k]), np.asarray(b[k]), rtol=2e-6, atol=1e-6, err_msg=k)
+
+
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, str(HELPERS / "resumable_eval.py"), str(run), str(tmp_path / "a.npz")],
@@ -97,7 +104,8 @@ def test_four_host_devices_equal_one(tmp_path):
     ws = jaxnav.sample_workspaces(jax.random.key(11), 40, jaxnav.WorkspaceConfig(n_obstacles=(2, 8)))
     one = jaxnav.evaluate_arrays(ws, jaxnav.TeacherController(), jaxnav.SimConfig(steps=1200, save_every=0),
                                  chunk_size=16)
-    _same(np.load(out), one)
+    # Each device runs a quarter of the chunk, a narrower vector than one device's whole chunk.
+    _equal_up_to_vector_width(np.load(out), one)
 
 
 def _free_port() -> int:
@@ -119,7 +127,7 @@ def test_two_processes_equal_one(tmp_path):
     ws = jaxnav.sample_shares(jax.random.key(5), 48, jaxnav.WorkspaceConfig(n_obstacles=(2, 8)), shares=2)
     cfg = jaxnav.SimConfig(steps=1200, save_every=0)
     one = jaxnav.evaluate(ws, jaxnav.TeacherController(), cfg, chunk_size=16)
-    _same(a, one.episodes._asdict())
+    _equal_up_to_vector_width(a, one.episodes._asdict())
     assert a["status"].shape == (48,)
 
 
