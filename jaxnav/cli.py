@@ -1322,9 +1322,25 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _add_benchmark(subparsers) -> None:
+    p = subparsers.add_parser(
+        "benchmark",
+        help="robot-steps per second against a vectorised NumPy implementation (jaxnav.benchmark)",
+        add_help=False,
+    )
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="options of jaxnav.benchmark (see jaxnav benchmark -h)")
+    p.set_defaults(func=_cmd_benchmark)
+
+
+def _cmd_benchmark(args) -> int:
+    from jaxnav import benchmark
+
+    return int(benchmark.main(args.rest) or 0)
+
+
 # ----------------------------------------------------------------------------- main
 
-COMMANDS = (_add_evaluate, _add_plot, _add_sweep, _add_finetune, _add_reproduce)
+COMMANDS = (_add_evaluate, _add_plot, _add_sweep, _add_finetune, _add_reproduce, _add_benchmark)
 EXTERNAL_COMMANDS = tuple(f for f in (getattr(cli_nn, "add_parsers", None),) if f is not None)
 """`add_parsers(subparsers)` of other modules: `jaxnav.cli_nn` (teach, train, record)."""
 
@@ -1341,6 +1357,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Runs the command line; returns 0, or exits with status 2 on bad input (one line on stderr)."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["benchmark"]:  # its options belong to jaxnav.benchmark's own parser
+        from jaxnav import benchmark
+
+        return int(benchmark.main(argv[1:]) or 0)
     args = build_parser().parse_args(argv)
     args.argv = argv
     try:
