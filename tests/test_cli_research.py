@@ -372,10 +372,20 @@ def test_shares_equal_two_process_distributed_run(distributed_run, tmp_path, cap
         assert p.returncode == 0, e[-3000:]
         assert "success rate" in o and "2 processes" in o  # every process prints the table
     assert "process 1 of 2 done; process 0 writes the files" in results[1][1]
-    assert _summary_fields(out / "summary.json") == _summary_fields(tmp_path / "shares" / "summary.json")
+    # Equal statuses (so equal rates); medians equal up to the last bits a different chunk width may change.
+    sa, sb = _summary_fields(out / "summary.json"), _summary_fields(tmp_path / "shares" / "summary.json")
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        if isinstance(sa[k], float) and isinstance(sb[k], float):
+            assert sa[k] == pytest.approx(sb[k], rel=2e-6, abs=1e-6), k
+        else:
+            assert sa[k] == sb[k], k
     assert json.loads((out / "summary.json").read_text())["settings"]["distributed"]["processes"] == 2
     a, b = io.load_npz(out / "episodes.npz"), io.load_npz(tmp_path / "shares" / "episodes.npz")
     assert set(a) == set(b)
     for k in a:  # the gathered episodes and workspaces, in process order
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        if np.issubdtype(a[k].dtype, np.floating):
+            np.testing.assert_allclose(a[k], b[k], rtol=2e-6, atol=1e-6, err_msg=k)
+        else:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     assert sorted(p.name for p in out.iterdir()) == ["episodes.npz", "summary.json"]
