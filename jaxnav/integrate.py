@@ -590,7 +590,8 @@ def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
         robot.validate(ws, cfg)
 
 
-@partial(jax.jit, static_argnames=("remat",), compiler_options=COMPILER_OPTIONS)
+# No compiler_options here: this jit must nest inside users' jit and grad.
+@partial(jax.jit, static_argnames=("remat",))
 def _rollout_batch(ws, controller, cfg, robot, remat=False):
     return simulate(tuple(ws), controller, cfg, robot, trajectory=True, remat=remat)
 
