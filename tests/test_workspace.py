@@ -111,12 +111,12 @@ def test_sampled_counts_cover_the_range():
 
 
 def test_sampling_is_deterministic_in_the_key(sampled_ws):
-    c = SAMPLE_CONFIGS[0]
-    again = jaxnav.sample_workspaces(jax.random.key(0), N_SAMPLE, c)
+    c = SAMPLE_CONFIGS[0]  # the config and key of the `sampled_ws` fixture
+    again = jaxnav.sample_workspaces(jax.random.key(1), N_SAMPLE, c)
     for a, b in zip(sampled_ws, again):
         assert a.dtype == b.dtype
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    other = jaxnav.sample_workspaces(jax.random.key(1), N_SAMPLE, c)
+    other = jaxnav.sample_workspaces(jax.random.key(2), N_SAMPLE, c)
     assert not np.array_equal(np.asarray(other.start), np.asarray(sampled_ws.start))
     assert not np.array_equal(np.asarray(other.target), np.asarray(sampled_ws.target))
 
@@ -195,9 +195,9 @@ def test_make_workspaces_dtype_and_per_batch_size():
         np.zeros((2, 0, 2)),
         np.zeros((2, 0)),
         size=np.array([[10.0, 10.0], [35.0, 45.0]]),
-        dtype=jnp.float16,
+        dtype=jnp.bfloat16,  # float16 is rejected (its range cannot hold the padding), bfloat16 is not
     )
-    assert ws.start.dtype == jnp.float16 and ws.size.dtype == jnp.float16
+    assert ws.start.dtype == jnp.bfloat16 and ws.size.dtype == jnp.bfloat16
     np.testing.assert_array_equal(np.asarray(ws.size, float), [[10.0, 10.0], [35.0, 45.0]])
 
 
