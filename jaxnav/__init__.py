@@ -2,14 +2,23 @@
 
 from jaxnav.config import SimConfig, horizon_steps, obstacle_free_time
 from jaxnav.controllers import APFController, StraightController, TeacherController
+from jaxnav.data import Dataset, load_dataset, paper_demonstrations, save_dataset, teacher_demonstrations
 from jaxnav.errors import JaxnavError
 from jaxnav.evaluate import evaluate, evaluate_arrays
+from jaxnav.finetune import FinetuneConfig, finetune
 from jaxnav.integrate import RolloutOutput, final_episode, rollout, rollout_episode
 from jaxnav.metrics import Episodes, Summary, summarize, wilson_interval
+from jaxnav.mlp import MLPController
+from jaxnav.netfile import load_mlp, save_mlp
+from jaxnav.nn import Net, init_mlp, mlp_apply
 from jaxnav.observe import Observation, observe
+from jaxnav.record import SliderRecorder
+from jaxnav.resume import evaluate_resumable
 from jaxnav.robots import PointMass, RPArm
 from jaxnav.solver import EULER, RK4, ButcherTableau, rk_step
 from jaxnav.status import Status
+from jaxnav.sweep import SweepResult, sweep
+from jaxnav.train import TrainConfig, evaluate_networks, train_controller, train_networks
 from jaxnav.workspace import (
     Workspace,
     WorkspaceConfig,
@@ -18,7 +27,5 @@ from jaxnav.workspace import (
     sample_shares,
     sample_workspaces,
 )
-from jaxnav.resume import evaluate_resumable
-from jaxnav.sweep import SweepResult, sweep
 
 __version__ = "0.1.0"
