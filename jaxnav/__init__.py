@@ -5,7 +5,7 @@ from jaxnav.controllers import APFController, StraightController, TeacherControl
 from jaxnav.data import Dataset, load_dataset, paper_demonstrations, save_dataset, teacher_demonstrations
 from jaxnav.errors import JaxnavError
 from jaxnav.evaluate import evaluate, evaluate_arrays
-from jaxnav.finetune import FinetuneConfig, finetune
+from jaxnav.finetune import FinetuneConfig  # the function stays `jaxnav.finetune.finetune`: the module keeps its name
 from jaxnav.integrate import RolloutOutput, final_episode, rollout, rollout_episode
 from jaxnav.metrics import Episodes, Summary, summarize, wilson_interval
 from jaxnav.mlp import MLPController

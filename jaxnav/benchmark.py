@@ -171,8 +171,13 @@ def _alternate(fns: dict, repeats: int) -> dict:
 
 def _stats(values) -> dict:
     v = np.asarray(values, float)
-    return dict(median=float(np.median(v)), min=float(v.min()), max=float(v.max()),
-                q25=float(np.percentile(v, 25)), q75=float(np.percentile(v, 75)))
+    return dict(
+        median=float(np.median(v)),
+        min=float(v.min()),
+        max=float(v.max()),
+        q25=float(np.percentile(v, 25)),
+        q75=float(np.percentile(v, 75)),
+    )
 
 
 def _summarise(times: dict, work: dict, reference: str | None) -> dict:
@@ -180,8 +185,13 @@ def _summarise(times: dict, work: dict, reference: str | None) -> dict:
     res = {}
     for n, t in times.items():
         rate = [work[n] / w for w in t["wall"]]
-        entry = dict(robot_steps=work[n], wall_s=_stats(t["wall"]), cpu_s=_stats(t["cpu"]),
-                     steps_per_s=_stats(rate), ns_per_robot_step=_stats([1e9 / r for r in rate]))
+        entry = dict(
+            robot_steps=work[n],
+            wall_s=_stats(t["wall"]),
+            cpu_s=_stats(t["cpu"]),
+            steps_per_s=_stats(rate),
+            ns_per_robot_step=_stats([1e9 / r for r in rate]),
+        )
         if reference is not None and n != reference:
             ref = [work[reference] / w for w in times[reference]["wall"]]
             entry["ratio_vs_" + reference] = _stats([a / b for a, b in zip(rate, ref)])
@@ -237,8 +247,12 @@ def _workspaces(n: int, k: int, seed: int = 0, arm=None):
     from jaxnav.workspace import WorkspaceConfig, sample_workspaces
 
     dense = k > 12
-    wc = WorkspaceConfig(n_obstacles=(k, k), radius_range=(0.4, 1.2) if dense else (1.0, 2.5),
-                         obstacle_gap=0.2 if dense else 0.5, candidates=64 if dense else 32)
+    wc = WorkspaceConfig(
+        n_obstacles=(k, k),
+        radius_range=(0.4, 1.2) if dense else (1.0, 2.5),
+        obstacle_gap=0.2 if dense else 0.5,
+        candidates=64 if dense else 32,
+    )
     kwargs = dict(arm=arm) if arm is not None else {}
     return sample_workspaces(jax.random.key(seed), n, wc, **kwargs)
 
@@ -320,8 +334,10 @@ def _scaling(kind, values, batch, k, steps, np_steps, repeats, log) -> list:
         row = dict(batch=b, obstacles=kk, steps=s, compile_s=comp_s, trace_lower_s=lower_s, **res)
         rows.append(row)
         ratio = res["jax"].get("ratio_vs_numpy", {}).get("median", float("nan"))
-        log(f"  {kind}={v}: {res['jax']['steps_per_s']['median'] / 1e6:.2f} M robot-steps/s"
-            f" (x{ratio:.1f} NumPy), compile {comp_s:.1f} s")
+        log(
+            f"  {kind}={v}: {res['jax']['steps_per_s']['median'] / 1e6:.2f} M robot-steps/s"
+            f" (x{ratio:.1f} NumPy), compile {comp_s:.1f} s"
+        )
     return rows
 
 
@@ -359,8 +375,9 @@ def _gradients(batch, steps, repeats, log) -> dict:
         grad = compiled(jnp.float32(3.0), ws)
         _block(grad)
         fns[label] = lambda compiled=compiled: compiled(jnp.float32(3.0), ws)
-        res[label] = dict(compile_s=comp, temp_bytes=temp, peak_rss_growth_bytes=max(0, _rss_bytes() - rss0),
-                          value=float(grad))
+        res[label] = dict(
+            compile_s=comp, temp_bytes=temp, peak_rss_growth_bytes=max(0, _rss_bytes() - rss0), value=float(grad)
+        )
         log(f"  {label}: compile {comp:.1f} s, XLA temp buffers {temp / 2**20 if temp else float('nan'):.0f} MiB")
     _block(fns["forward"]())
     times = _alternate(fns, repeats)
@@ -406,8 +423,10 @@ def _ablations(batch, k, steps, repeats, log) -> dict:
         robots._TUNING.update(rt)
         try:
             opts = integrate.COMPILER_OPTIONS if wide else {}
-            f = jax.jit(lambda ws, c, cfg: integrate.simulate(tuple(ws), c, cfg, PointMass(), trajectory=True),
-                        compiler_options=opts)
+            f = jax.jit(
+                lambda ws, c, cfg: integrate.simulate(tuple(ws), c, cfg, PointMass(), trajectory=True),
+                compiler_options=opts,
+            )
             fn, _, comp = _compiled(f, ws, TeacherController(), cfg)
         finally:
             integrate._TUNING.clear()
@@ -429,17 +448,44 @@ def _ablations(batch, k, steps, repeats, log) -> dict:
 # Entry points ------------------------------------------------------------------------
 
 PRESETS = {
-    "quick": dict(batch=16384, obstacles=8, steps=200, numpy_steps=25, repeats=3,
-                  batch_sizes=(1024, 16384, 65536), obstacle_counts=(1, 8, 32), step_counts=(100, 400),
-                  grad_batch=1024, grad_steps=1000, grad_repeats=1, ablations=False),
-    "full": dict(batch=16384, obstacles=8, steps=500, numpy_steps=60, repeats=7,
-                 batch_sizes=(1024, 4096, 16384, 65536), obstacle_counts=(1, 2, 4, 8, 16, 32),
-                 step_counts=(100, 300, 1000), grad_batch=1024, grad_steps=1000, grad_repeats=3, ablations=True),
+    "quick": dict(
+        batch=16384,
+        obstacles=8,
+        steps=200,
+        numpy_steps=25,
+        repeats=3,
+        batch_sizes=(1024, 16384, 65536),
+        obstacle_counts=(1, 8, 32),
+        step_counts=(100, 400),
+        grad_batch=1024,
+        grad_steps=1000,
+        grad_repeats=1,
+        ablations=False,
+    ),
+    "full": dict(
+        batch=16384,
+        obstacles=8,
+        steps=500,
+        numpy_steps=60,
+        repeats=7,
+        batch_sizes=(1024, 4096, 16384, 65536),
+        obstacle_counts=(1, 2, 4, 8, 16, 32),
+        step_counts=(100, 300, 1000),
+        grad_batch=1024,
+        grad_steps=1000,
+        grad_repeats=3,
+        ablations=True,
+    ),
 }
 
 
-def run_benchmark(preset: str = "quick", out: str | os.PathLike | None = None, plot: str | os.PathLike | None = None,
-                  log=None, **overrides) -> dict:
+def run_benchmark(
+    preset: str = "quick",
+    out: str | os.PathLike | None = None,
+    plot: str | os.PathLike | None = None,
+    log=None,
+    **overrides,
+) -> dict:
     """Runs the benchmark and returns its results (a JSON-ready dict).
 
     Args:
@@ -471,28 +517,63 @@ def run_benchmark(preset: str = "quick", out: str | os.PathLike | None = None, p
     from jaxnav.integrate import COMPILER_OPTIONS
 
     meta = dict(
-        preset=preset, settings={k: list(v) if isinstance(v, tuple) else v for k, v in p.items()},
-        jax=jax.__version__, numpy=np.__version__, python=platform.python_version(),
-        machine=platform.machine(), processor=_cpu_name(), cpu_count=os.cpu_count(),
-        backend=jax.default_backend(), devices=[str(d) for d in jax.local_devices()],
-        dtype=str(jax.numpy.zeros(()).dtype), compiler_options=COMPILER_OPTIONS,
+        preset=preset,
+        settings={k: list(v) if isinstance(v, tuple) else v for k, v in p.items()},
+        jax=jax.__version__,
+        numpy=np.__version__,
+        python=platform.python_version(),
+        machine=platform.machine(),
+        processor=_cpu_name(),
+        cpu_count=os.cpu_count(),
+        backend=jax.default_backend(),
+        devices=[str(d) for d in jax.local_devices()],
+        dtype=str(jax.numpy.zeros(()).dtype),
+        compiler_options=COMPILER_OPTIONS,
         fastmath_error_bounds=fastmath.max_error_table(),
         load_average=list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-        note=("robot-steps/s = episodes x RK4 steps / wall seconds; NumPy runs `numpy_steps` steps of the same "
-              "batch (its rate does not depend on the horizon); ratios are per alternating repeat."),
+        note=(
+            "robot-steps/s = episodes x RK4 steps / wall seconds; NumPy runs `numpy_steps` steps of the same "
+            "batch (its rate does not depend on the horizon); ratios are per alternating repeat."
+        ),
     )
     res = dict(meta=meta)
     log(f"main table: B={p['batch']}, K={p['obstacles']}, {p['steps']} steps ({p['numpy_steps']} for NumPy)")
     res["main"] = _main_table(p["batch"], p["obstacles"], p["steps"], p["numpy_steps"], p["repeats"], log)
     log("scaling with the batch size")
-    scaling = dict(batch=_scaling("batch", p["batch_sizes"], p["batch"], p["obstacles"], p["steps"],
-                                  p["numpy_steps"], max(1, p["repeats"] // 2), log))
+    scaling = dict(
+        batch=_scaling(
+            "batch",
+            p["batch_sizes"],
+            p["batch"],
+            p["obstacles"],
+            p["steps"],
+            p["numpy_steps"],
+            max(1, p["repeats"] // 2),
+            log,
+        )
+    )
     log("scaling with the obstacle count")
-    scaling["obstacles"] = _scaling("obstacles", p["obstacle_counts"], p["batch"], p["obstacles"], p["steps"],
-                                    p["numpy_steps"], max(1, p["repeats"] // 2), log)
+    scaling["obstacles"] = _scaling(
+        "obstacles",
+        p["obstacle_counts"],
+        p["batch"],
+        p["obstacles"],
+        p["steps"],
+        p["numpy_steps"],
+        max(1, p["repeats"] // 2),
+        log,
+    )
     log("scaling with the number of steps")
-    scaling["steps"] = _scaling("steps", p["step_counts"], p["batch"], p["obstacles"], p["steps"],
-                                p["numpy_steps"], max(1, p["repeats"] // 2), log)
+    scaling["steps"] = _scaling(
+        "steps",
+        p["step_counts"],
+        p["batch"],
+        p["obstacles"],
+        p["steps"],
+        p["numpy_steps"],
+        max(1, p["repeats"] // 2),
+        log,
+    )
     res["scaling"] = scaling
     log(f"gradients: B={p['grad_batch']}, {p['grad_steps']} steps")
     res["gradients"] = _gradients(p["grad_batch"], p["grad_steps"], p["grad_repeats"], log)
@@ -519,8 +600,7 @@ def _cpu_name() -> str:
 
 def table(res: dict) -> str:
     """A plain-text table of the main results."""
-    rows = [f"{'variant':<26}{'M robot-steps/s':>16}{'ns/step':>9}{'x NumPy (median [min, max])':>32}"
-            f"{'compile s':>11}"]
+    rows = [f"{'variant':<26}{'M robot-steps/s':>16}{'ns/step':>9}{'x NumPy (median [min, max])':>32}{'compile s':>11}"]
     for name, e in res["main"].items():
         if not isinstance(e, dict) or "steps_per_s" not in e:
             continue
@@ -528,8 +608,10 @@ def table(res: dict) -> str:
         ratio = f"{r['median']:.1f} [{r['min']:.1f}, {r['max']:.1f}]" if r else "1"
         comp = e.get("compile", {}).get("compile_s")
         comp = f"{comp:.1f}" if comp is not None else "-"
-        rows.append(f"{name:<26}{e['steps_per_s']['median'] / 1e6:>16.2f}{e['ns_per_robot_step']['median']:>9.1f}"
-                    f"{ratio:>32}{comp:>11}")
+        rows.append(
+            f"{name:<26}{e['steps_per_s']['median'] / 1e6:>16.2f}{e['ns_per_robot_step']['median']:>9.1f}"
+            f"{ratio:>32}{comp:>11}"
+        )
     g = res.get("gradients")
     if g:
         rows.append("")
@@ -538,8 +620,10 @@ def table(res: dict) -> str:
             if n in g:
                 t = g[n]
                 mem = t["temp_bytes"] / 2**20 if t.get("temp_bytes") else float("nan")
-                rows.append(f"  {n:<24} {t['wall_s']['median']:.2f} s = x{t['ratio_to_forward']['median']:.2f} forward,"
-                            f" XLA temp {mem:.0f} MiB")
+                rows.append(
+                    f"  {n:<24} {t['wall_s']['median']:.2f} s = x{t['ratio_to_forward']['median']:.2f} forward,"
+                    f" XLA temp {mem:.0f} MiB"
+                )
     return "\n".join(rows)
 
 
@@ -565,10 +649,12 @@ def plot_results(res: dict, path) -> Path:
         r = main[n].get("ratio_vs_numpy_teacher")
         if r:
             ax.text(rates[i], i, f" x{r['median']:.1f}", va="center", fontsize=7)
-    ax.set_title("throughput, B=%d, K=%d" % (res["meta"]["settings"]["batch"], res["meta"]["settings"]["obstacles"]))
-    for ax, kind, key, label in ((axes[1], "batch", "batch", "batch size B"),
-                                 (axes[2], "obstacles", "obstacles", "obstacle count K"),
-                                 (axes[3], "steps", "steps", "RK4 steps")):
+    ax.set_title(f"throughput, B={res['meta']['settings']['batch']}, K={res['meta']['settings']['obstacles']}")
+    for ax, kind, key, label in (
+        (axes[1], "batch", "batch", "batch size B"),
+        (axes[2], "obstacles", "obstacles", "obstacle count K"),
+        (axes[3], "steps", "steps", "RK4 steps"),
+    ):
         rows = res["scaling"][kind]
         xs = [r[key] for r in rows]
         ax.plot(xs, [r["jax"]["steps_per_s"]["median"] / 1e6 for r in rows], "o-", label="jaxnav teacher")
@@ -607,16 +693,21 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, help="episodes of the main table")
     ap.add_argument("--steps", type=int, help="RK4 steps of the main table")
     ap.add_argument("--repeats", type=int, help="alternating repeats")
-    ap.add_argument("--cpu-devices", type=int, default=None,
-                    help="split the batch over this many XLA CPU devices (jax_num_cpu_devices; must be set "
-                         "before JAX starts, so only from this command line)")
+    ap.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        help="split the batch over this many XLA CPU devices (jax_num_cpu_devices; must be set "
+        "before JAX starts, so only from this command line)",
+    )
     args = ap.parse_args(argv)
     if args.cpu_devices:
         import jax
 
         jax.config.update("jax_num_cpu_devices", int(args.cpu_devices))
-    overrides = {k: v for k, v in dict(batch=args.batch, steps=args.steps, repeats=args.repeats).items()
-                 if v is not None}
+    overrides = {
+        k: v for k, v in dict(batch=args.batch, steps=args.steps, repeats=args.repeats).items() if v is not None
+    }
     res = run_benchmark("full" if args.full else "quick", out=args.out or None, plot=args.plot or None, **overrides)
     print(table(res))
     return 0

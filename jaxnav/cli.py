@@ -1306,8 +1306,13 @@ def _add_reproduce(subparsers) -> None:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     size = p.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_const", const="quick", dest="preset", help="small sizes, ~1 minute")
-    size.add_argument("--full", action="store_const", const="full", dest="preset",
-                      help="100,000 episodes per table and a wider network")
+    size.add_argument(
+        "--full",
+        action="store_const",
+        const="full",
+        dest="preset",
+        help="100,000 episodes per table and a wider network",
+    )
     p.add_argument("--seed", type=_seed, default=0, help="the seed every random draw derives from (default 0)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_reproduce, preset="default")

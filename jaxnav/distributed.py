@@ -30,8 +30,7 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
     except Exception:  # older or newer JAX without this option: the default is then used
         pass
     try:
-        jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
-                                   process_id=process_id)
+        jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes, process_id=process_id)
     except Exception as e:
         raise JaxnavError(f"distributed: could not initialise ({type(e).__name__}: {e})") from None
 
@@ -50,12 +49,21 @@ def allgather_episodes(arrays: dict) -> dict:
         return arrays
     from jax.experimental import multihost_utils
 
-    return {k: np.asarray(multihost_utils.process_allgather(np.asarray(arrays[k]))).reshape(-1)
-            for k in EPISODE_FIELDS}
+    return {k: np.asarray(multihost_utils.process_allgather(np.asarray(arrays[k]))).reshape(-1) for k in EPISODE_FIELDS}
 
 
-def evaluate_distributed(key, n: int, config: WorkspaceConfig | None, controller, cfg, robot=None, *,
-                         chunk_size: int = 8192, progress=None, lyapunov_tol: float = LYAPUNOV_TOL) -> Summary:
+def evaluate_distributed(
+    key,
+    n: int,
+    config: WorkspaceConfig | None,
+    controller,
+    cfg,
+    robot=None,
+    *,
+    chunk_size: int = 8192,
+    progress=None,
+    lyapunov_tol: float = LYAPUNOV_TOL,
+) -> Summary:
     """Evaluates `n` episodes split over all processes; every process returns the full summary."""
     arm = robot if hasattr(robot, "r1") else None
     ws = process_share(key, n, config, arm=arm)

@@ -280,7 +280,6 @@ def _episode_step(c: Carry, i, scene: Scene, controller, cfg: SimConfig, robot) 
     def keep(a, b):
         return jax.tree.map(lambda x, z: jnp.where(adv, x, z), a, b)
 
-
     return Carry(
         z=keep(z1, c.z),
         k1=keep(k1n, c.k1),
@@ -470,8 +469,18 @@ def _devices_for(b: int) -> list:
     return devices if len(devices) > 1 else []
 
 
-def simulate(ws, controller, cfg: SimConfig, robot=None, *, trajectory: bool, remat=False, block: int = 64,
-             batched=None, chunk: int | None = None) -> dict:
+def simulate(
+    ws,
+    controller,
+    cfg: SimConfig,
+    robot=None,
+    *,
+    trajectory: bool,
+    remat=False,
+    block: int = 64,
+    batched=None,
+    chunk: int | None = None,
+) -> dict:
     """The batched driver behind `rollout`, `evaluate` and the single-episode functions.
 
     With several local devices (several GPUs, or CPU devices from
@@ -507,10 +516,12 @@ def simulate(ws, controller, cfg: SimConfig, robot=None, *, trajectory: bool, re
     n = len(devices)
     size = -(-b // n) * n
     mesh = jax.sharding.Mesh(np.array(devices), ("jaxnav_batch",))
-    specs = jax.tree.map(lambda f: jax.sharding.PartitionSpec("jaxnav_batch") if f else jax.sharding.PartitionSpec(),
-                         batched)
-    sharded = jax.shard_map(local, mesh=mesh, in_specs=(specs,), out_specs=jax.sharding.PartitionSpec("jaxnav_batch"),
-                            check_vma=False)
+    specs = jax.tree.map(
+        lambda f: jax.sharding.PartitionSpec("jaxnav_batch") if f else jax.sharding.PartitionSpec(), batched
+    )
+    sharded = jax.shard_map(
+        local, mesh=mesh, in_specs=(specs,), out_specs=jax.sharding.PartitionSpec("jaxnav_batch"), check_vma=False
+    )
     out = sharded(_pad_batch(args, batched, size))
     return jax.tree.map(lambda a: a[:b], out)
 

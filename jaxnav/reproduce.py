@@ -50,17 +50,53 @@ class Preset:
 
 
 PRESETS = {
-    "quick": Preset(n_eval=1000, n_teach=256, width=32, epochs=10, batch_size=256, encoding="relative",
-                    horizon_factor=2.0, n_claims=64, paper_epochs=60),
-    "default": Preset(n_eval=10_000, n_teach=1024, width=32, epochs=20, batch_size=256, encoding="relative",
-                      horizon_factor=2.0, n_claims=256, paper_epochs=300),
-    "full": Preset(n_eval=100_000, n_teach=4096, width=64, epochs=30, batch_size=512, encoding="relative",
-                   horizon_factor=3.0, n_claims=1024, paper_epochs=300),
+    "quick": Preset(
+        n_eval=1000,
+        n_teach=256,
+        width=32,
+        epochs=10,
+        batch_size=256,
+        encoding="relative",
+        horizon_factor=2.0,
+        n_claims=64,
+        paper_epochs=60,
+    ),
+    "default": Preset(
+        n_eval=10_000,
+        n_teach=1024,
+        width=32,
+        epochs=20,
+        batch_size=256,
+        encoding="relative",
+        horizon_factor=2.0,
+        n_claims=256,
+        paper_epochs=300,
+    ),
+    "full": Preset(
+        n_eval=100_000,
+        n_teach=4096,
+        width=64,
+        epochs=30,
+        batch_size=512,
+        encoding="relative",
+        horizon_factor=3.0,
+        n_claims=1024,
+        paper_epochs=300,
+    ),
 }
 
-SUMMARY_COLUMNS = ("success_rate", "collision_rate", "out_of_bounds_rate", "joint_limit_rate", "timeout_rate",
-                   "numerical_rate", "time_ratio_median", "path_length_ratio_median", "min_clearance_median",
-                   "lyapunov_monotone_rate")
+SUMMARY_COLUMNS = (
+    "success_rate",
+    "collision_rate",
+    "out_of_bounds_rate",
+    "joint_limit_rate",
+    "timeout_rate",
+    "numerical_rate",
+    "time_ratio_median",
+    "path_length_ratio_median",
+    "min_clearance_median",
+    "lyapunov_monotone_rate",
+)
 
 
 class _Log:
@@ -117,8 +153,13 @@ def _table(rows: list, robot: bool = False) -> str:
         ]
         if robot:
             cells.append(_pct(r["joint_limit_rate"]))
-        cells += [_pct(r["timeout_rate"]), _num(r["time_ratio_median"]), _num(r["path_length_ratio_median"]),
-                  _num(r["min_clearance_median"]), _pct(r["lyapunov_monotone_rate"])]
+        cells += [
+            _pct(r["timeout_rate"]),
+            _num(r["time_ratio_median"]),
+            _num(r["path_length_ratio_median"]),
+            _num(r["min_clearance_median"]),
+            _pct(r["lyapunov_monotone_rate"]),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -147,9 +188,17 @@ def _lyapunov_rate(ws1, cfg: SimConfig, positions):
     centers, radii, mask = PointMass().obstacles(centers, radii, mask)
     d0 = jnp.linalg.norm(target - start)
     dtype = start.dtype
-    scene = Scene(target=target, centers=centers, radii=radii, mask=mask, size=size,
-                  v0=jnp.asarray(cfg.v0, dtype), d0=d0, d_max=jnp.asarray(cfg.d_max, dtype),
-                  robot_radius=jnp.asarray(cfg.robot_radius, dtype))
+    scene = Scene(
+        target=target,
+        centers=centers,
+        radii=radii,
+        mask=mask,
+        size=size,
+        v0=jnp.asarray(cfg.v0, dtype),
+        d0=d0,
+        d_max=jnp.asarray(cfg.d_max, dtype),
+        robot_radius=jnp.asarray(cfg.robot_radius, dtype),
+    )
 
     def lyap(p):
         v = jnp.abs(scene.v0) * jnp.sum((target - p) ** 2) / d0**2
@@ -191,8 +240,9 @@ def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
 
     # Claim 3: with a tiny target the robot keeps closing in and its speed goes to zero.
     tiny = cfg.replace(target_radius=1e-3, steps=20_000, save_every=100)
-    one = make_workspaces(s[:1], p[:1], np.zeros((1, 0, 2)), np.zeros((1, 0)), robot_radius=cfg.robot_radius,
-                          target_radius=1e-3)
+    one = make_workspaces(
+        s[:1], p[:1], np.zeros((1, 0, 2)), np.zeros((1, 0)), robot_radius=cfg.robot_radius, target_radius=1e-3
+    )
     long = jaxnav.rollout(one, StraightController(), tiny)
     d_long = np.linalg.norm(np.asarray(long.positions[0], np.float64) - p[0], axis=-1)
     t_long = np.asarray(long.times, np.float64)
@@ -200,8 +250,9 @@ def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
     claim3 = bool(v_end / abs(cfg.v0) < 1e-3 and np.all(np.diff(d_long) <= 0))
 
     # Theorem 1 with obstacles: L' = -2 v^2 |v0| d cos(eps) / d0^2 (the paper omits cos(eps)).
-    clutter = sample_workspaces(jax.random.fold_in(key, 1), 64, WorkspaceConfig(
-        target_radius=cfg.target_radius, robot_radius=cfg.robot_radius))
+    clutter = sample_workspaces(
+        jax.random.fold_in(key, 1), 64, WorkspaceConfig(target_radius=cfg.target_radius, robot_radius=cfg.robot_radius)
+    )
     c_steps = horizon_steps(clutter, cfg, 1.5, multiple=1)
     ro = jaxnav.rollout(clutter, TeacherController(), cfg.replace(steps=c_steps, save_every=1))
     cpos = np.asarray(ro.positions, np.float64)
@@ -274,8 +325,11 @@ def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
         "entry_time_t_star": {"held": t_err < 1e-2, "max_relative_error": t_err},
         "claim1_distance_decreases": {"held": claim1},
         "claim2_speed_decreases": {"held": claim2},
-        "claim3_stops_at_target": {"held": claim3, "final_speed_over_v0": v_end / abs(cfg.v0),
-                                   "horizon_s": float(t_long[-1])},
+        "claim3_stops_at_target": {
+            "held": claim3,
+            "final_speed_over_v0": v_end / abs(cfg.v0),
+            "horizon_s": float(t_long[-1]),
+        },
         "theorem1_lyapunov_with_obstacles": {
             "held": theorem1_rate > 0.99 and err_with < 1e-4,
             "monotone_rate": theorem1_rate,
@@ -314,9 +368,13 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     k_paper, k_teach, k_train, k_eval, k_arm, k_claims = (jax.random.fold_in(key, i) for i in range(6))
     cfg = SimConfig()
     ws_cfg = WorkspaceConfig(robot_radius=cfg.robot_radius, target_radius=cfg.target_radius)
-    results = {"preset": dataclasses.asdict(pr), "seed": seed, "jaxnav_version": jaxnav.__version__,
-               "sim_config": {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)},
-               "workspace_config": dataclasses.asdict(ws_cfg)}
+    results = {
+        "preset": dataclasses.asdict(pr),
+        "seed": seed,
+        "jaxnav_version": jaxnav.__version__,
+        "sim_config": {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)},
+        "workspace_config": dataclasses.asdict(ws_cfg),
+    }
 
     log.stage(f"teacher demonstrations: paper preset (10 workspaces) and {pr.n_teach} workspaces")
     paper_ds = data.teacher_demonstrations(k_paper, 10, ws_config=ws_cfg, cfg=cfg)
@@ -342,8 +400,12 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     save_mlp(out / "mlp_paper10.npz", mlp10, {"preset": preset, "seed": seed})
     results["training"]["paper10_held_out"] = evaluate_networks(mlp10, val_ds)
 
-    controllers = {"teacher": TeacherController(), f"mlp ({pr.encoding}, {pr.n_teach} ws)": mlp,
-                   "mlp (paper encoding, 10 ws)": mlp10, "apf": APFController()}
+    controllers = {
+        "teacher": TeacherController(),
+        f"mlp ({pr.encoding}, {pr.n_teach} ws)": mlp,
+        "mlp (paper encoding, 10 ws)": mlp10,
+        "apf": APFController(),
+    }
     log.stage(f"Monte Carlo: point mass, {pr.n_eval:,} fresh workspaces x {len(controllers)} controllers")
     ws = sample_workspaces(k_eval, pr.n_eval, ws_cfg)
     steps = horizon_steps(ws, cfg, pr.horizon_factor, multiple=64)
@@ -364,8 +426,7 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
         s = evaluate(ws_arm, ctl, cfg.replace(steps=steps_arm, save_every=0), robot=arm)
         arm_rows.append(_row(name, s))
         log(f"{name}: success {100 * s.success_rate:.2f} %, joint limit {100 * s.joint_limit_rate:.2f} %")
-    results["arm"] = {"steps": steps_arm, "r1": arm.r1, "r_max": arm.r_max, "base": list(arm.base),
-                      "rows": arm_rows}
+    results["arm"] = {"steps": steps_arm, "r1": arm.r1, "r_max": arm.r_max, "base": list(arm.base), "rows": arm_rows}
 
     log.stage("figures: Fig. 7 scenarios, Fig. 9 arm scenarios, claims")
     _figures(out, cfg, {"teacher": TeacherController(), "mlp": mlp, "apf": APFController()}, results)
@@ -403,7 +464,9 @@ def _figures(out: Path, cfg: SimConfig, controllers: dict, results: dict) -> Non
             save_figure(fig, out / "figures" / f"{name}.png")
             plt.close(fig)
             results[fig_name][name] = {
-                "start": list(sc.start), "target": list(sc.target), "obstacles": [list(o) for o in sc.obstacles],
+                "start": list(sc.start),
+                "target": list(sc.target),
+                "obstacles": [list(o) for o in sc.obstacles],
                 **{label: jaxnav.Status(int(o.status[i])).name for label, o in outs.items()},
             }
 
@@ -422,8 +485,7 @@ def _report(r: dict) -> str:
         "|---|---|---|",
     ]
     for k, v in r["claims"].items():
-        ev = ", ".join(f"{a} = {b:.3g}" if isinstance(b, float) else f"{a} = {b}" for a, b in v.items()
-                       if a != "held")
+        ev = ", ".join(f"{a} = {b:.3g}" if isinstance(b, float) else f"{a} = {b}" for a, b in v.items() if a != "held")
         lines.append(f"| {k} | {'yes' if v['held'] else '**no**'} | {ev} |")
     lines += ["", "![claims](figures/claims.png)", ""]
     lines += [
@@ -450,13 +512,22 @@ def _report(r: dict) -> str:
     lines += ["", "![training loss](figures/training_loss.png)", "", "## Fig. 7 scenarios", ""]
     for name, v in r["fig7"].items():
         st = ", ".join(f"{k}: {s}" for k, s in v.items() if k not in ("start", "target", "obstacles"))
-        lines += [f"**{name}**: start {v['start']} → target {v['target']}; obstacles (x, y, r) {v['obstacles']}. "
-                  f"{st}.", "", f"![{name}](figures/{name}.png)", ""]
+        lines += [
+            f"**{name}**: start {v['start']} → target {v['target']}; obstacles (x, y, r) {v['obstacles']}. {st}.",
+            "",
+            f"![{name}](figures/{name}.png)",
+            "",
+        ]
     lines += ["## Fig. 9 arm scenarios", ""]
     for name, v in r.get("fig9", {}).items():
         st = ", ".join(f"{k}: {s}" for k, s in v.items() if k not in ("start", "target", "obstacles"))
-        lines += [f"**{name}**: gripper start {v['start']} → target {v['target']}; obstacles (x, y, r) "
-                  f"{v['obstacles']}. {st}.", "", f"![{name}](figures/{name}.png)", ""]
+        lines += [
+            f"**{name}**: gripper start {v['start']} → target {v['target']}; obstacles (x, y, r) "
+            f"{v['obstacles']}. {st}.",
+            "",
+            f"![{name}](figures/{name}.png)",
+            "",
+        ]
     lines += [
         "## Files",
         "",
@@ -466,4 +537,3 @@ def _report(r: dict) -> str:
         "",
     ]
     return "\n".join(lines)
-

@@ -20,7 +20,7 @@ import numpy as np
 from jax.extend import core as jcore
 
 from jaxnav import fastmath
-from jaxnav.observe import Observation, assemble, clearance_offset, geometry, observe
+from jaxnav.observe import Observation, assemble, clearance_offset, geometry
 from jaxnav.workspace import validate_arm
 
 

@@ -448,8 +448,9 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
             + (", or targets and starts that fit the arm's reach" if arm is not None else "")
             + ")"
         )
-    start, target, centers, radii, mask = (jnp.concatenate(parts) if len(parts) > 1 else parts[0]
-                                           for parts in zip(*blocks))
+    start, target, centers, radii, mask = (
+        jnp.concatenate(parts) if len(parts) > 1 else parts[0] for parts in zip(*blocks)
+    )
     dtype = jnp.zeros(()).dtype
     size = jnp.broadcast_to(jnp.asarray(c.size, dtype), (n, 2))
     return Workspace(start.astype(dtype), target.astype(dtype), centers.astype(dtype), radii.astype(dtype), mask, size)

@@ -40,8 +40,12 @@ def test_eq4_is_the_jacobian_inverse_of_the_forward_kinematics():
         key = jax.random.key(0)
         for i in range(20):
             k1, k2, k3 = jax.random.split(jax.random.fold_in(key, i), 3)
-            state = jnp.stack([jax.random.uniform(k1, (), minval=0.0, maxval=20.0),
-                               jax.random.uniform(k2, (), minval=-math.pi, maxval=math.pi)])
+            state = jnp.stack(
+                [
+                    jax.random.uniform(k1, (), minval=0.0, maxval=20.0),
+                    jax.random.uniform(k2, (), minval=-math.pi, maxval=math.pi),
+                ]
+            )
             vel = jax.random.normal(k3, (2,))
             jac = jax.jacfwd(arm.position)(state)
             expected = jnp.linalg.solve(jac, vel)

@@ -25,9 +25,19 @@ def test_reproduce_writes_the_folder_and_reruns_exactly(tmp_path, tiny):
     jb = json.loads((tmp_path / "b" / "results.json").read_text())
     assert ja == jb and a == b
     assert (tmp_path / "a" / "report.md").read_text() == (tmp_path / "b" / "report.md").read_text()
-    for f in ("report.md", "results.json", "point_mass.csv", "arm.csv", "timings.json", "mlp.npz",
-              "figures/claims.png", "figures/fig7a.png", "figures/fig7b.png", "figures/fig9a.png",
-              "figures/training_loss.png"):
+    for f in (
+        "report.md",
+        "results.json",
+        "point_mass.csv",
+        "arm.csv",
+        "timings.json",
+        "mlp.npz",
+        "figures/claims.png",
+        "figures/fig7a.png",
+        "figures/fig7b.png",
+        "figures/fig9a.png",
+        "figures/training_loss.png",
+    ):
         assert (tmp_path / "a" / f).stat().st_size > 100, f
     assert all(v["held"] for v in ja["claims"].values()), ja["claims"]
     names = [r["controller"] for r in ja["point_mass"]["rows"]]

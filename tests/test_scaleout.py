@@ -42,8 +42,13 @@ def _equal_up_to_vector_width(a, b):
 
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, str(HELPERS / "resumable_eval.py"), str(run), str(tmp_path / "a.npz")],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_env())
+    proc = subprocess.Popen(
+        [sys.executable, str(HELPERS / "resumable_eval.py"), str(run), str(tmp_path / "a.npz")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=_env(JAXNAV_TEST_STALL_AT="3"),
+    )
     deadline = time.time() + 240
     while time.time() < deadline:
         if len(list((run / "chunks").glob("chunk_*.npz"))) >= 3 if (run / "chunks").exists() else False:
@@ -55,23 +60,33 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     done_before = len(list((run / "chunks").glob("chunk_*.npz")))
-    assert 3 <= done_before < 12
+    assert done_before == 3
     assert not (tmp_path / "a.npz").exists()
     # No partial chunk file: every chunk file present loads (a killed write leaves only a hidden temp file).
     for f in (run / "chunks").glob("chunk_*.npz"):
         jaxnav.io.load_npz(f)
     before = {f.name: f.stat().st_mtime_ns for f in (run / "chunks").glob("chunk_*.npz")}
 
-    resumed = subprocess.run([sys.executable, str(HELPERS / "resumable_eval.py"), str(run), str(tmp_path / "a.npz")],
-                             capture_output=True, text=True, env=_env(), timeout=300)
+    resumed = subprocess.run(
+        [sys.executable, str(HELPERS / "resumable_eval.py"), str(run), str(tmp_path / "a.npz")],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=300,
+    )
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     after = {f.name: f.stat().st_mtime_ns for f in (run / "chunks").glob("chunk_*.npz")}
     assert len(after) == 12
     assert not list((run / "chunks").glob(".*.tmp"))  # stale temporary files were cleaned up
     assert all(after[k] == t for k, t in before.items())  # finished chunks were skipped, not rewritten
 
-    fresh = subprocess.run([sys.executable, str(HELPERS / "resumable_eval.py"), str(tmp_path / "fresh"),
-                            str(tmp_path / "b.npz")], capture_output=True, text=True, env=_env(), timeout=300)
+    fresh = subprocess.run(
+        [sys.executable, str(HELPERS / "resumable_eval.py"), str(tmp_path / "fresh"), str(tmp_path / "b.npz")],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=300,
+    )
     assert fresh.returncode == 0, fresh.stderr[-2000:]
     _same(np.load(tmp_path / "a.npz"), np.load(tmp_path / "b.npz"))
 
@@ -81,10 +96,16 @@ def test_resume_in_process_and_mismatch_refused(tmp_path):
     cfg = jaxnav.SimConfig(steps=800, save_every=0)
     ref = jaxnav.evaluate(ws, jaxnav.TeacherController(), cfg, chunk_size=8)
     calls = []
-    s1 = evaluate_resumable(ws, jaxnav.TeacherController(), cfg, run_dir=tmp_path, chunk_size=8,
-                            progress=lambda d, t: calls.append(d))
-    assert RunDir(tmp_path, fingerprint(tuple(ws), jaxnav.TeacherController(), cfg, jaxnav.PointMass(), 8,
-                                        jax.local_device_count())).done() == 3
+    s1 = evaluate_resumable(
+        ws, jaxnav.TeacherController(), cfg, run_dir=tmp_path, chunk_size=8, progress=lambda d, t: calls.append(d)
+    )
+    assert (
+        RunDir(
+            tmp_path,
+            fingerprint(tuple(ws), jaxnav.TeacherController(), cfg, jaxnav.PointMass(), 8, jax.local_device_count()),
+        ).done()
+        == 3
+    )
     s2 = evaluate_resumable(ws, jaxnav.TeacherController(), cfg, run_dir=tmp_path, chunk_size=8)
     assert s1.to_dict() == s2.to_dict() == ref.to_dict()
     _same(s2.episodes._asdict(), ref.episodes._asdict())
@@ -98,12 +119,18 @@ def test_resume_in_process_and_mismatch_refused(tmp_path):
 
 def test_four_host_devices_equal_one(tmp_path):
     out = tmp_path / "four.npz"
-    r = subprocess.run([sys.executable, str(HELPERS / "sharded_eval.py"), str(out), "4"], capture_output=True,
-                       text=True, timeout=300, env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=4"))
+    r = subprocess.run(
+        [sys.executable, str(HELPERS / "sharded_eval.py"), str(out), "4"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=4"),
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     ws = jaxnav.sample_workspaces(jax.random.key(11), 40, jaxnav.WorkspaceConfig(n_obstacles=(2, 8)))
-    one = jaxnav.evaluate_arrays(ws, jaxnav.TeacherController(), jaxnav.SimConfig(steps=1200, save_every=0),
-                                 chunk_size=16)
+    one = jaxnav.evaluate_arrays(
+        ws, jaxnav.TeacherController(), jaxnav.SimConfig(steps=1200, save_every=0), chunk_size=16
+    )
     # Each device runs a quarter of the chunk, a narrower vector than one device's whole chunk.
     _equal_up_to_vector_width(np.load(out), one)
 
@@ -116,9 +143,16 @@ def _free_port() -> int:
 
 def test_two_processes_equal_one(tmp_path):
     coord = f"127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, str(HELPERS / "distributed_eval.py"), coord, "2", str(i),
-                               str(tmp_path / f"p{i}.npz")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True, env=_env()) for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(HELPERS / "distributed_eval.py"), coord, "2", str(i), str(tmp_path / f"p{i}.npz")],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_env(),
+        )
+        for i in range(2)
+    ]
     for p in procs:
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err[-3000:]

@@ -27,8 +27,16 @@ def test_sweep_compiles_once_per_controller_and_resumes(tmp_path):
     assert r.compilations <= 2  # one per controller type, however many configurations
     with open(tmp_path / "sweep.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 16 and {"success_rate", "success_ci95_lo", "success_ci95_hi", "collision_rate",
-                                "time_ratio_median", "d_max", "eps_max", "controller"} <= set(rows[0])
+    assert len(rows) == 16 and {
+        "success_rate",
+        "success_ci95_lo",
+        "success_ci95_hi",
+        "collision_rate",
+        "time_ratio_median",
+        "d_max",
+        "eps_max",
+        "controller",
+    } <= set(rows[0])
     # Values really change the results: d_max and eps_max matter for the teacher somewhere.
     teacher = [x for x in r.rows if x["controller"] == "teacher"]
     assert len({(x["min_clearance_median"]) for x in teacher}) > 1
@@ -52,8 +60,14 @@ def test_sweep_equals_single_evaluations():
 
 def test_sweep_bad_grid():
     with pytest.raises(jaxnav.JaxnavError, match="no parameter"):
-        sweep({"eta": [1.0]}, {"teacher": jaxnav.TeacherController()}, n=4, key=jax.random.key(0), steps=64,
-              progress=False)
+        sweep(
+            {"eta": [1.0]},
+            {"teacher": jaxnav.TeacherController()},
+            n=4,
+            key=jax.random.key(0),
+            steps=64,
+            progress=False,
+        )
     with pytest.raises(jaxnav.JaxnavError, match="controller"):
         sweep({"controller": ["nope"]}, CONTROLLERS, n=4, key=jax.random.key(0), steps=64, progress=False)
     assert np.isfinite(1.0)

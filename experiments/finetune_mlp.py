@@ -1,0 +1,183 @@
+"""Study: does gradient fine-tuning through rollouts lower the imitation MLP's collisions?
+
+1. Trains the imitation-only MLP the way `jaxnav reproduce` does (teacher
+   demonstrations on `--n-teach` workspaces, relative encoding, width 32), or
+   loads one with `--params`.
+2. Evaluates it on held-out workspaces (`--eval-n`, keys never used in training)
+   with 8 and with 16 obstacles.
+3. Fine-tunes it with `jaxnav.finetune` on fresh random workspaces with 8 to 16
+   obstacles (truncated backpropagation, gradient clipping, `jax.checkpoint`).
+4. Evaluates the tuned controller on the same held-out workspaces.
+
+Writes `experiments/results/finetune_mlp.json` (before/after summaries, settings,
+the learning curve) and `finetune_mlp.png` (learning curve and before/after bars).
+
+Run: `python experiments/finetune_mlp.py` (about 10-20 minutes on 2 CPU cores);
+`--quick` for a smoke test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+import jaxnav  # noqa: E402
+from jaxnav import data  # noqa: E402
+from jaxnav.finetune import FinetuneConfig, finetune  # noqa: E402
+from jaxnav.io import write_json  # noqa: E402
+from jaxnav.netfile import load_mlp, save_mlp  # noqa: E402
+
+KEYS = (
+    "success_rate",
+    "success_ci95",
+    "collision_rate",
+    "collision_ci95",
+    "out_of_bounds_rate",
+    "timeout_rate",
+    "time_ratio_median",
+    "path_length_ratio_median",
+    "min_clearance_median",
+)
+
+
+def log(msg: str) -> None:
+    print(f"[finetune_mlp {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def held_out(key, n: int, n_obstacles: int, cfg: jaxnav.SimConfig):
+    wcfg = jaxnav.WorkspaceConfig(n_obstacles=(n_obstacles, n_obstacles))
+    ws = jaxnav.sample_workspaces(key, n, wcfg)
+    return ws, cfg.replace(steps=jaxnav.horizon_steps(ws, cfg, 2.0, multiple=64), save_every=0)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--params", type=Path, help="start from this MLP file instead of training one")
+    p.add_argument("--n-teach", type=int, default=1024)
+    p.add_argument("--eval-n", type=int, default=10_000)
+    p.add_argument("--iterations", type=int, default=150)
+    p.add_argument("--batch", type=int, default=128)
+    p.add_argument("--steps", type=int, default=800)
+    p.add_argument("--window", type=int, default=100)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true", help="tiny sizes, a smoke test")
+    p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "finetune_mlp.json")
+    a = p.parse_args(argv)
+    if a.quick:
+        a.n_teach, a.eval_n, a.iterations, a.batch, a.steps, a.window = 64, 500, 5, 16, 200, 50
+
+    cfg = jaxnav.SimConfig()
+    key = jax.random.key(a.seed)
+    k_teach, k_tune, k_eval8, k_eval16 = (jax.random.fold_in(key, i) for i in range(4))
+    t0 = time.perf_counter()
+    if a.params:
+        ctl, _ = load_mlp(a.params)
+        source = str(a.params)
+    else:
+        log(f"teacher demonstrations on {a.n_teach} workspaces, training ANN1 + ANN2 (relative, width 32)")
+        ds = data.teacher_demonstrations(k_teach, a.n_teach, cfg=cfg)
+        tr, val = data.split(ds, 0.2, key=k_teach)
+        ctl = jaxnav.train_controller(
+            tr,
+            width=32,
+            encoding="relative",
+            config=jaxnav.TrainConfig(epochs=20, batch_size=256, seed=a.seed),
+            val=val,
+        ).controller
+        source = f"trained here: {a.n_teach} teacher workspaces, relative encoding, width 32, 20 epochs"
+    # Strongly typed leaves, so the tuned controller reuses the evaluation's compilation.
+    ctl = jax.tree.map(lambda x: jax.numpy.asarray(x, dtype=jax.numpy.asarray(x).dtype), ctl)
+
+    sets = {k: held_out(kk, a.eval_n, k, cfg) for k, kk in ((8, k_eval8), (16, k_eval16))}
+    before = {}
+    for k, (ws, ecfg) in sets.items():
+        before[k] = jaxnav.evaluate(ws, ctl, ecfg).to_dict()
+        log(
+            f"before, {k} obstacles: success {before[k]['success_rate']:.4f}, "
+            f"collision {before[k]['collision_rate']:.4f}"
+        )
+
+    fc = FinetuneConfig(iterations=a.iterations, batch=a.batch, steps=a.steps, window=a.window, lr=a.lr)
+    train_ws = jaxnav.WorkspaceConfig(n_obstacles=(8, 16))
+    log(f"fine-tuning: {fc.iterations} iterations x {fc.batch} workspaces (8-16 obstacles) x {fc.steps} steps")
+    t_tune = time.perf_counter()
+    tuned, history = finetune(ctl, k_tune, cfg=cfg, ws_config=train_ws, fc=fc)
+    tune_s = time.perf_counter() - t_tune
+
+    after = {}
+    for k, (ws, ecfg) in sets.items():
+        after[k] = jaxnav.evaluate(ws, tuned, ecfg).to_dict()
+        log(f"after, {k} obstacles: success {after[k]['success_rate']:.4f}, collision {after[k]['collision_rate']:.4f}")
+
+    rows = {
+        str(k): {
+            "before": {f: before[k][f] for f in KEYS},
+            "after": {f: after[k][f] for f in KEYS},
+            "steps": sets[k][1].steps,
+        }
+        for k in sets
+    }
+    out = a.out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_mlp(out.with_suffix(".npz"), tuned, {"finetuned_from": source})
+    write_json(
+        out,
+        {
+            "source": source,
+            "seed": a.seed,
+            "eval_n": a.eval_n,
+            "finetune": dataclasses.asdict(fc),
+            "train_obstacles": [8, 16],
+            "tune_seconds": round(tune_s, 1),
+            "total_seconds": round(time.perf_counter() - t0, 1),
+            "results": rows,
+            "history": history,
+            "jax": jax.__version__,
+            "device": str(jax.devices()[0]),
+        },
+    )
+    _plot(history, before, after, out.with_suffix(".png"))
+    for k in sets:
+        b, f = before[k], after[k]
+        print(
+            f"{k:>2} obstacles: success {100 * b['success_rate']:.2f}% -> {100 * f['success_rate']:.2f}%, "
+            f"collision {100 * b['collision_rate']:.2f}% -> {100 * f['collision_rate']:.2f}%"
+        )
+    log(f"wrote {out} and {out.with_suffix('.png')}")
+    return 0
+
+
+def _plot(history, before, after, path) -> None:
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4))
+    ax0.plot(range(1, len(history["loss"]) + 1), history["loss"])
+    ax0.set(xlabel="iteration", ylabel="loss", title="fine-tuning loss")
+    ax0.grid(alpha=0.3)
+    labels, x = [], 0
+    for k in before:
+        for name, s, color in (("before", before[k], "tab:gray"), ("after", after[k], "tab:blue")):
+            lo, hi = s["collision_ci95"]
+            rate = 100 * s["collision_rate"]
+            ax1.bar(x, rate, color=color, yerr=[[rate - 100 * lo], [100 * hi - rate]], capsize=4)
+            labels.append(f"{k} obs.\n{name}")
+            x += 1
+        x += 0.5
+    ticks = [i + 0.5 * (i // 2) for i in range(len(labels))]
+    ax1.set_xticks(ticks, labels)
+    ax1.set(ylabel="collision rate, % (95 % CI)", title="held-out collisions")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
