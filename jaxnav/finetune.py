@@ -29,8 +29,8 @@ import optax
 
 from jaxnav.config import SimConfig
 from jaxnav.errors import JaxnavError
-from jaxnav.robots import PointMass, Scene, vector_field
-from jaxnav.solver import RK4, rk_step
+from jaxnav.integrate import episode_dynamics
+from jaxnav.robots import PointMass
 from jaxnav.workspace import WorkspaceConfig, sample_workspaces
 
 
@@ -91,44 +91,40 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         A scalar: `w_progress * d(T)/d0 + w_time * mean d/d0 + w_clearance * mean barrier`.
     """
     robot = PointMass() if robot is None else robot
-    start, target, centers, radii, mask, size = ws1
-    dtype = start.dtype
-    centers, radii, mask = robot.obstacles(centers, radii, mask)
-    d0 = jnp.linalg.norm(target - start)
-    scene = Scene(
-        target=target,
-        centers=centers,
-        radii=radii,
-        mask=mask,
-        size=size,
-        v0=jnp.asarray(cfg.v0, dtype),
-        d0=d0,
-        d_max=jnp.asarray(cfg.d_max, dtype),
-        robot_radius=jnp.asarray(cfg.robot_radius, dtype),
-    )
-    f = vector_field(robot, controller, scene)
-    dt = jnp.asarray(cfg.dt, dtype)
+    dyn = episode_dynamics(ws1, controller, cfg, robot)
+    scene = dyn.scene
+    dtype = scene.d0.dtype
     rT = jnp.asarray(cfg.target_radius, dtype)
     rt = scene.robot_radius
+    (w, h) = scene.size[0], scene.size[1]
 
     def step(carry, i):
-        y, alive, d_last = carry
-        y = jnp.where(i % fc.window == 0, jax.lax.stop_gradient(y), y)
-        y1 = rk_step(RK4, lambda s: f(s)[0], y, dt)
-        _, aux = f(y1)
-        wall = jnp.min(jnp.concatenate([aux.pos - rt, size - aux.pos - rt]))
+        z, k1, alive, d_last = carry
+        # Truncated backpropagation: each window starts from a constant state. The
+        # carried k1 = f(z; params) is recomputed there from the cut state, keeping
+        # its dependence on the parameters. `i` is not batched, so under vmap this
+        # stays a real conditional and costs one evaluation per window.
+        cut = i % fc.window == 0
+        z = jax.tree.map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), z)
+        k1 = jax.lax.cond(cut, lambda: dyn.field(z)[0], lambda: k1)
+        z1 = dyn.step(z, k1)
+        k1n, aux = dyn.field(z1)
+        px, py = aux.pos[0], aux.pos[1]
+        wall = jnp.minimum(jnp.minimum(px - rt, py - rt), jnp.minimum(w - px - rt, h - py - rt))
         clear = jnp.minimum(aux.R, wall)
         barrier = _barrier(clear, fc.margin, fc.softness)
-        ratio = aux.d / d0
-        y = jnp.where(alive, y1, y)
+        ratio = aux.d * scene.inv_d0
+        z = jax.tree.map(lambda a, b: jnp.where(alive, a, b), z1, z)
+        k1 = jax.tree.map(lambda a, b: jnp.where(alive, a, b), k1n, k1)
         d_last = jnp.where(alive, ratio, d_last)
         term = jnp.where(alive, fc.w_time * ratio + fc.w_clearance * barrier, 0.0)
         alive = alive & (aux.d > rT) & (clear > 0)
-        return (y, alive, d_last), term
+        return (z, k1, alive, d_last), term
 
     body = jax.checkpoint(step) if fc.remat else step
-    init = (robot.init_state(start), jnp.ones((), bool), jnp.ones((), dtype))
-    (_, _, d_last), terms = jax.lax.scan(body, init, jnp.arange(fc.steps))
+    k10, _ = dyn.field(dyn.z0)  # recomputed at i = 0; gives the carry its type
+    init = (dyn.z0, k10, jnp.ones((), bool), jnp.ones((), dtype))
+    (_, _, _, d_last), terms = jax.lax.scan(body, init, jnp.arange(fc.steps))
     return fc.w_progress * d_last + jnp.sum(terms) / fc.steps
 
 

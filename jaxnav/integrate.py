@@ -223,6 +223,38 @@ def _packed_field(robot, controller, scene: Scene, one):
     return fz
 
 
+class EpisodeDynamics(NamedTuple):
+    """One episode's dynamics exactly as the rollout integrates them (no batch axis).
+
+    The state is packed (`pack`/`unpack`: a point-mass position is one complex
+    scalar) and every stage derivative is stored once, so XLA does not recompute
+    the observation and controller once per obstacle and stage.
+    """
+
+    scene: Scene
+    z0: object  # packed initial state
+    field: object  # z -> (dz, Aux): the vector field and its by-products at z
+    step: object  # (z, k1) -> z1: one RK4 step of `cfg.dt`, `k1 = field(z)[0]`
+    unpack: object  # z -> the robot state pytree
+
+
+def episode_dynamics(ws1, controller, cfg: SimConfig, robot) -> EpisodeDynamics:
+    """The scene, packed vector field and RK4 step of one workspace (no batch axis).
+
+    For code that integrates episodes its own way (fine-tuning losses, diagnostics)
+    with the rollout's arithmetic and speed.
+    """
+    scene = _scene(ws1, cfg, robot)
+    one = _one(cfg, scene.d0.dtype)
+    fz = _packed_field(robot, controller, scene, one)
+    dt = jnp.asarray(cfg.dt, scene.d0.dtype)
+
+    def step(z, k1):
+        return _store(rk_step(RK4, lambda s: fz(s)[0], z, dt, k1), one)
+
+    return EpisodeDynamics(scene, _pack(robot.init_state(ws1[0])), fz, step, _unpack)
+
+
 def _episode_init(ws1, controller, cfg: SimConfig, robot):
     """Scene and initial carry for one workspace (no batch axis)."""
     scene = _scene(ws1, cfg, robot)
