@@ -6,7 +6,9 @@
 2. Evaluates it on held-out workspaces (`--eval-n`, keys never used in training)
    with 8 and with 16 obstacles.
 3. Fine-tunes it with `jaxnav.finetune` on fresh random workspaces with 8 to 16
-   obstacles (truncated backpropagation, gradient clipping, `jax.checkpoint`).
+   obstacles (truncated backpropagation, gradient clipping, `jax.checkpoint`),
+   keeping the iterate with the fewest failures on `--val-n` validation
+   workspaces (8 to 16 obstacles, a key of their own).
 4. Evaluates the tuned controller on the same held-out workspaces.
 
 Writes `experiments/results/finetune_mlp.json` (before/after summaries, settings,
@@ -69,16 +71,20 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=800)
     p.add_argument("--window", type=int, default=100)
     p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--w-clearance", type=float, default=FinetuneConfig.w_clearance)
+    p.add_argument("--margin", type=float, default=FinetuneConfig.margin)
+    p.add_argument("--val-n", type=int, default=4096, help="validation workspaces for model selection (0: none)")
+    p.add_argument("--val-every", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="tiny sizes, a smoke test")
     p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "finetune_mlp.json")
     a = p.parse_args(argv)
     if a.quick:
-        a.n_teach, a.eval_n, a.iterations, a.batch, a.steps, a.window = 64, 500, 5, 16, 200, 50
+        a.n_teach, a.eval_n, a.iterations, a.batch, a.steps, a.window, a.val_n = 64, 500, 5, 16, 200, 50, 256
 
     cfg = jaxnav.SimConfig()
     key = jax.random.key(a.seed)
-    k_teach, k_tune, k_eval8, k_eval16 = (jax.random.fold_in(key, i) for i in range(4))
+    k_teach, k_tune, k_eval8, k_eval16, k_val = (jax.random.fold_in(key, i) for i in range(5))
     t0 = time.perf_counter()
     if a.params:
         ctl, _ = load_mlp(a.params)
@@ -107,11 +113,23 @@ def main(argv=None) -> int:
             f"collision {before[k]['collision_rate']:.4f}"
         )
 
-    fc = FinetuneConfig(iterations=a.iterations, batch=a.batch, steps=a.steps, window=a.window, lr=a.lr)
+    fc = FinetuneConfig(
+        iterations=a.iterations,
+        batch=a.batch,
+        steps=a.steps,
+        window=a.window,
+        lr=a.lr,
+        w_clearance=a.w_clearance,
+        margin=a.margin,
+    )
     train_ws = jaxnav.WorkspaceConfig(n_obstacles=(8, 16))
     log(f"fine-tuning: {fc.iterations} iterations x {fc.batch} workspaces (8-16 obstacles) x {fc.steps} steps")
     t_tune = time.perf_counter()
-    tuned, history = finetune(ctl, k_tune, cfg=cfg, ws_config=train_ws, fc=fc)
+    val = None
+    if a.val_n:  # model selection on workspaces apart from both held-out sets
+        vws = jaxnav.sample_workspaces(k_val, a.val_n, train_ws)
+        val = (vws, cfg.replace(steps=jaxnav.horizon_steps(vws, cfg, 2.0, multiple=64), save_every=0))
+    tuned, history = finetune(ctl, k_tune, cfg=cfg, ws_config=train_ws, fc=fc, val=val, val_every=a.val_every)
     tune_s = time.perf_counter() - t_tune
 
     after = {}
@@ -138,6 +156,8 @@ def main(argv=None) -> int:
             "eval_n": a.eval_n,
             "finetune": dataclasses.asdict(fc),
             "train_obstacles": [8, 16],
+            "val_n": a.val_n,
+            "val_every": a.val_every,
             "tune_seconds": round(tune_s, 1),
             "total_seconds": round(time.perf_counter() - t0, 1),
             "results": rows,
@@ -162,6 +182,12 @@ def _plot(history, before, after, path) -> None:
     ax0.plot(range(1, len(history["loss"]) + 1), history["loss"])
     ax0.set(xlabel="iteration", ylabel="loss", title="fine-tuning loss")
     ax0.grid(alpha=0.3)
+    if history.get("val_iteration"):
+        axv = ax0.twinx()
+        fail = [100 * (1 - s + c) for s, c in zip(history["val_success"], history["val_collision"])]
+        axv.plot(history["val_iteration"], fail, "o-", color="tab:red", ms=3)
+        axv.axvline(history["best_iteration"], color="tab:red", ls=":", lw=1)
+        axv.set_ylabel("validation: failures + collisions, %", color="tab:red")
     labels, x = [], 0
     for k in before:
         for name, s, color in (("before", before[k], "tab:gray"), ("after", after[k], "tab:blue")):

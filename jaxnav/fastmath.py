@@ -23,10 +23,12 @@ Bounds (float32 inputs, measured against float64 `numpy`):
 | function | domain | bound |
 | --- | --- | --- |
 | `sincos(x)` | `|x| <= SINCOS_RANGE` | `SINCOS_MAX_ERROR` absolute on sin and cos |
-| `atan2(y, x)` | finite, not both zero | `ATAN2_MAX_ERROR` radians absolute |
+| `atan2(y, x)` | finite, not both zero, no subnormals | `ATAN2_MAX_ERROR` radians absolute |
 | `rsqrt(x)` | `1e-37 <= x < inf` | `RSQRT_MAX_REL_ERROR` relative |
 
-Outside `|x| <= SINCOS_RANGE` the argument reduction loses accuracy gradually
+XLA CPU flushes subnormal float32 numbers (below 1.2e-38) to zero, so
+`atan2(1e-45, 0)` is `atan2(0, 0) = 0` there; positions and distances never get
+that small. Outside `|x| <= SINCOS_RANGE` the argument reduction loses accuracy gradually
 (the absolute error grows like `|x| * 2^-24`), as for any float32 sine. A
 controller's turn angle is within `[-pi, pi]`, far inside the range.
 """

@@ -142,9 +142,18 @@ def finetune(
     fc: FinetuneConfig | None = None,
     robot=None,
     trainable=None,
+    val=None,
+    val_every: int = 10,
     progress: bool = True,
 ):
     """Optimises a controller's parameters through differentiable rollouts.
+
+    The smooth loss is only a proxy for the statuses; with `val` given, the
+    controller is evaluated (true statuses, `jaxnav.evaluate`) on those validation
+    workspaces before training and every `val_every` iterations, and the iterate
+    with the fewest failures (`1 - success + collision`, so collisions count
+    twice) is returned, the starting controller included. Keep the validation
+    workspaces apart from any set the result is reported on.
 
     Args:
         controller: the starting controller, e.g. an imitation-trained `MLPController`.
@@ -156,10 +165,14 @@ def finetune(
         trainable: `controller -> pytree of bools` marking the leaves to tune; by
             default the network weights and biases of an `MLPController` (input
             scalings and `eps_max` stay fixed), else every float leaf.
+        val: optional `(Workspace, SimConfig)` for model selection (see above).
+        val_every: iterations between validation evaluations.
         progress: print a line every few iterations to stderr.
 
     Returns:
-        `(tuned_controller, history)`, history a dict of lists `loss`, `grad_norm`, `seconds`.
+        `(tuned_controller, history)`, history a dict of lists `loss`, `grad_norm`,
+        `seconds`; with `val` also `val_iteration`, `val_success`, `val_collision`
+        and `best_iteration` (0: the starting controller).
     """
     cfg = cfg or SimConfig()
     ws_config = ws_config or WorkspaceConfig()
@@ -185,6 +198,12 @@ def finetune(
 
     history = {"loss": [], "grad_norm": [], "seconds": []}
     arm = robot if hasattr(robot, "r1") else None
+    best = None
+    if val is not None:
+        if int(val_every) < 1:
+            raise JaxnavError(f"val_every: need an integer >= 1, got {val_every}")
+        history.update(val_iteration=[], val_success=[], val_collision=[], best_iteration=0)
+        best = (_validate(controller, val, robot, history, 0, progress), controller)
     t0 = time.perf_counter()
     for it in range(fc.iterations):
         ws = sample_workspaces(jax.random.fold_in(key, it), fc.batch, ws_config, arm=arm)
@@ -202,7 +221,33 @@ def finetune(
                 file=sys.stderr,
                 flush=True,
             )
+        if best is not None and ((it + 1) % val_every == 0 or it == fc.iterations - 1):
+            score = _validate(controller, val, robot, history, it + 1, progress)
+            if score < best[0]:
+                best = (score, controller)
+                history["best_iteration"] = it + 1
+    if best is not None:
+        controller = best[1]
     return controller, history
+
+
+def _validate(controller, val, robot, history, iteration, progress) -> float:
+    """Evaluates on the validation set, records it, and returns the failure score."""
+    from jaxnav.evaluate import evaluate
+
+    ws, cfg = val
+    s = evaluate(ws, controller, cfg, robot)
+    history["val_iteration"].append(iteration)
+    history["val_success"].append(float(s.success_rate))
+    history["val_collision"].append(float(s.collision_rate))
+    if progress:
+        print(
+            f"finetune: validation at iteration {iteration}: success {100 * s.success_rate:.2f} %, "
+            f"collision {100 * s.collision_rate:.2f} %",
+            file=sys.stderr,
+            flush=True,
+        )
+    return float(1.0 - s.success_rate + s.collision_rate)
 
 
 def default_trainable(controller):

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxnav
 from jaxnav import finetune as ft
@@ -90,3 +91,20 @@ def test_finetune_updates_only_network_weights():
     np.testing.assert_array_equal(tuned.ann1.offset, ctl.ann1.offset)
     np.testing.assert_array_equal(tuned.ann2.scale, ctl.ann2.scale)
     assert float(tuned.eps_max) == float(np.float32(ctl.eps_max))
+
+
+def test_validation_selects_an_iterate_and_never_worse_than_the_start():
+    ctl = _mlp(1)
+    fc = ft.FinetuneConfig(iterations=4, batch=8, steps=60, window=20, lr=0.05)  # large steps: some iterates worsen
+    vws = jaxnav.sample_workspaces(jax.random.key(5), 64, jaxnav.WorkspaceConfig())
+    vcfg = jaxnav.SimConfig(steps=600, save_every=0)
+    tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, val=(vws, vcfg), val_every=2, progress=False)
+    assert hist["val_iteration"] == [0, 2, 4]
+    scores = [1 - s + c for s, c in zip(hist["val_success"], hist["val_collision"])]
+    best = hist["val_iteration"].index(hist["best_iteration"])
+    assert scores[best] == min(scores)
+    # The returned controller is the selected iterate: evaluating it again gives its recorded score.
+    again = jaxnav.evaluate(vws, tuned, vcfg)
+    assert float(again.success_rate) == hist["val_success"][best]
+    with pytest.raises(jaxnav.JaxnavError, match="val_every"):
+        ft.finetune(ctl, jax.random.key(0), fc=fc, val=(vws, vcfg), val_every=0, progress=False)

@@ -1,0 +1,87 @@
+"""Compile once: traced parameters and new workspaces of the same shape reuse the compiled kernels.
+
+Backend compilations are counted with `jax.monitoring` (every XLA compilation, of
+any function, reports its duration under one event name), so a recompilation
+anywhere on the path of `rollout` or `evaluate` (helpers included) is caught.
+"""
+
+import contextlib
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav.mlp import MLPController
+from jaxnav.nn import init_mlp, make_net
+
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+B, K, STEPS = 8, 4, 128
+WS_CONFIG = jaxnav.WorkspaceConfig(n_obstacles=(0, K), radius_range=(1.0, 2.5), min_start_target=8.0)
+
+
+@contextlib.contextmanager
+def count_compilations():
+    events = []
+
+    def listener(name, secs, **kwargs):
+        if name == COMPILE_EVENT:
+            events.append(secs)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield events
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+
+
+def _mlp(seed: int) -> MLPController:
+    k1, k2 = jax.random.split(jax.random.key(seed))
+    a1 = make_net(init_mlp(k1, [3, 6, 1]), np.zeros(3, np.float32), np.ones(3, np.float32))
+    a2 = make_net(init_mlp(k2, [3, 6, 1]), np.zeros(3, np.float32), np.ones(3, np.float32))
+    # Strongly typed leaves, as `load_mlp` and training produce them.
+    return jax.tree.map(lambda x: jnp.asarray(x, jnp.asarray(x).dtype), MLPController(ann1=a1, ann2=a2))
+
+
+def _variants():
+    """(name, controller, cfg) triples that must all share one compilation per controller type."""
+    cfg = jaxnav.SimConfig(steps=STEPS, save_every=16)
+    yield "base", jaxnav.TeacherController(), cfg
+    yield "v0", jaxnav.TeacherController(), cfg.replace(v0=2.0)
+    yield "d_max", jaxnav.TeacherController(), cfg.replace(d_max=3.5)
+    yield "dt", jaxnav.TeacherController(), cfg.replace(dt=0.05)
+    yield "radii", jaxnav.TeacherController(), cfg.replace(robot_radius=0.3, target_radius=0.8)
+    yield "eps_max", jaxnav.TeacherController(eps_max=1.0), cfg
+    yield "apf", jaxnav.APFController(), cfg
+    yield "apf eta", dataclasses.replace(jaxnav.APFController(), eta=jaxnav.APFController().eta * 2), cfg
+    yield "mlp", _mlp(0), cfg
+    yield "mlp weights", _mlp(1), cfg.replace(v0=4.0)
+
+
+@pytest.mark.parametrize("entry", ["rollout", "evaluate"])
+def test_traced_parameters_and_new_workspaces_do_not_recompile(entry):
+    run = {
+        "rollout": lambda ws, ctl, cfg: jax.block_until_ready(jaxnav.rollout(ws, ctl, cfg)),
+        "evaluate": lambda ws, ctl, cfg: jaxnav.evaluate(ws, ctl, cfg),
+    }[entry]
+    ws = [jaxnav.sample_workspaces(jax.random.key(s), B, WS_CONFIG) for s in range(3)]
+    # Warm up: one compilation per controller type (teacher, APF, MLP), and the sampler's.
+    for kind in (jaxnav.TeacherController(), jaxnav.APFController(), _mlp(0)):
+        run(ws[0], kind, jaxnav.SimConfig(steps=STEPS, save_every=16))
+    for name, ctl, cfg in _variants():
+        for w in ws:
+            with count_compilations() as events:
+                run(w, ctl, cfg)
+            assert not events, f"{entry}: changing {name} (or the workspaces) compiled {len(events)} time(s)"
+
+
+def test_the_counter_sees_a_recompilation():
+    """Static sizes do recompile, and the counter notices: the test above can fail."""
+    ws = jaxnav.sample_workspaces(jax.random.key(0), B, WS_CONFIG)
+    cfg = jaxnav.SimConfig(steps=STEPS, save_every=16)
+    jax.block_until_ready(jaxnav.rollout(ws, jaxnav.TeacherController(), cfg))
+    with count_compilations() as events:
+        jax.block_until_ready(jaxnav.rollout(ws, jaxnav.TeacherController(), cfg.replace(steps=STEPS + 16)))
+    assert events

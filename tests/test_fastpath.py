@@ -1,0 +1,160 @@
+"""The fast path kept honest: approximation error bounds, and statuses equal to the plain formulas.
+
+`jaxnav.fastmath` replaces `sin`, `cos`, `atan2` and `rsqrt` by polynomials for
+float32 inputs. These tests check each documented bound on dense grids and by
+hypothesis, exactness in float64, the derivatives, the fused observation against
+the textbook formulas, and finally that the float32 fast path ends 10,000
+episodes with the same status as a plain float64 NumPy implementation of the
+same teacher step (`jaxnav.benchmark.numpy_teacher_run`) on at least 99.9 % of them.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import jaxnav
+from jaxnav import fastmath
+from jaxnav.benchmark import numpy_teacher_run
+from jaxnav.observe import observe
+
+F32 = st.floats(width=32, allow_nan=False, allow_infinity=False, allow_subnormal=False)  # XLA CPU flushes subnormals
+
+
+def _f32(x):
+    return jnp.asarray(np.asarray(x, np.float32))
+
+
+# ------------------------------------------------------------------ bounds on dense grids
+
+
+def test_sincos_bound_on_a_dense_grid():
+    x = np.concatenate(
+        [
+            np.linspace(-4 * np.pi, 4 * np.pi, 1_000_001, dtype=np.float32),
+            np.linspace(-fastmath.SINCOS_RANGE, fastmath.SINCOS_RANGE, 1_000_001, dtype=np.float32),
+        ]
+    )
+    s, c = jax.jit(fastmath.sincos)(_f32(x))
+    x64 = x.astype(np.float64)
+    assert np.max(np.abs(np.asarray(s, np.float64) - np.sin(x64))) <= fastmath.SINCOS_MAX_ERROR
+    assert np.max(np.abs(np.asarray(c, np.float64) - np.cos(x64))) <= fastmath.SINCOS_MAX_ERROR
+
+
+def test_atan2_bound_on_a_dense_grid():
+    rng = np.random.default_rng(0)
+    ang = rng.uniform(-np.pi, np.pi, 1_000_000)
+    mag = 10.0 ** rng.uniform(-6, 6, ang.size)
+    y, x = (mag * np.sin(ang)).astype(np.float32), (mag * np.cos(ang)).astype(np.float32)
+    # The axes and diagonals, where the octant logic switches.
+    t = np.linspace(-3, 3, 13, dtype=np.float32)
+    y = np.concatenate([y, t, np.zeros_like(t), t, -t])
+    x = np.concatenate([x, np.zeros_like(t), t, t, t])
+    keep = (x != 0) | (y != 0)
+    y, x = y[keep], x[keep]
+    a = np.asarray(jax.jit(fastmath.atan2)(_f32(y), _f32(x)), np.float64)
+    exact = np.arctan2(y.astype(np.float64), x.astype(np.float64))
+    err = np.abs(a - exact)
+    err = np.minimum(err, 2 * np.pi - err)  # +pi and -pi are the same direction
+    assert np.max(err) <= fastmath.ATAN2_MAX_ERROR
+
+
+def test_atan2_signed_zeros_follow_arctan2():
+    y = _f32([0.0, -0.0, 0.0, -0.0, 0.0])
+    x = _f32([-1.0, -1.0, 1.0, 1.0, 0.0])
+    np.testing.assert_array_equal(np.asarray(fastmath.atan2(y, x)), np.asarray(jnp.arctan2(y, x)))
+
+
+def test_rsqrt_bound_and_edge_cases():
+    x = np.logspace(np.log10(fastmath.RSQRT_MIN), 38, 2_000_001).astype(np.float32)
+    r = np.asarray(jax.jit(fastmath.rsqrt)(_f32(x)), np.float64)
+    exact = 1.0 / np.sqrt(x.astype(np.float64))
+    assert np.max(np.abs(r / exact - 1)) <= fastmath.RSQRT_MAX_REL_ERROR
+    edge = np.asarray(fastmath.rsqrt(_f32([0.0, np.inf, -1.0, np.nan])))
+    assert edge[0] == np.inf and edge[1] == 0 and np.isnan(edge[2]) and np.isnan(edge[3])
+
+
+@settings(max_examples=300, deadline=None)
+@given(x=F32.filter(lambda v: abs(v) <= fastmath.SINCOS_RANGE), y=F32, z=F32)
+def test_bounds_hold_for_arbitrary_float32(x, y, z):
+    s, c = fastmath.sincos(_f32(x))
+    assert abs(float(s) - np.sin(float(np.float32(x)))) <= fastmath.SINCOS_MAX_ERROR
+    assert abs(float(c) - np.cos(float(np.float32(x)))) <= fastmath.SINCOS_MAX_ERROR
+    if (y, z) != (0.0, 0.0):
+        a = float(fastmath.atan2(_f32(y), _f32(z)))
+        e = abs(a - np.arctan2(float(np.float32(y)), float(np.float32(z))))
+        assert min(e, 2 * np.pi - e) <= fastmath.ATAN2_MAX_ERROR
+
+
+def test_float64_is_exact_and_derivatives_are_the_exact_formulas():
+    with jax.enable_x64(True):
+        x = jnp.linspace(-10.0, 10.0, 1001, dtype=jnp.float64)
+        s, c = fastmath.sincos(x)
+        np.testing.assert_array_equal(np.asarray(s), np.asarray(jnp.sin(x)))
+        np.testing.assert_array_equal(np.asarray(c), np.asarray(jnp.cos(x)))
+        np.testing.assert_array_equal(np.asarray(fastmath.atan2(x, 2.0 - x)), np.asarray(jnp.arctan2(x, 2.0 - x)))
+        np.testing.assert_array_equal(np.asarray(fastmath.rsqrt(x * x + 1)), np.asarray(jax.lax.rsqrt(x * x + 1)))
+    x = _f32(np.linspace(-3, 3, 101))
+    ds = jax.vmap(jax.grad(lambda v: fastmath.sincos(v)[0]))(x)
+    dc = jax.vmap(jax.grad(lambda v: fastmath.sincos(v)[1]))(x)
+    np.testing.assert_allclose(np.asarray(ds), np.cos(np.asarray(x, np.float64)), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(dc), -np.sin(np.asarray(x, np.float64)), atol=1e-6)
+    gy, gx = jax.vmap(jax.grad(fastmath.atan2, argnums=(0, 1)))(x, 2.0 + 0 * x)
+    r2 = np.asarray(x, np.float64) ** 2 + 4
+    np.testing.assert_allclose(np.asarray(gy), 2 / r2, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(gx), -np.asarray(x, np.float64) / r2, rtol=1e-6, atol=1e-7)
+    dr = jax.vmap(jax.grad(fastmath.rsqrt))(x * x + 1)
+    np.testing.assert_allclose(np.asarray(dr), -0.5 * (np.asarray(x, np.float64) ** 2 + 1) ** -1.5, rtol=1e-6)
+
+
+# ------------------------------------------------------------------ the fused observation
+
+
+def test_fused_observation_matches_the_textbook_formulas():
+    rng = np.random.default_rng(1)
+    n, k = 4000, 6
+    pos = rng.uniform(0, 30, (n, 2))
+    target = rng.uniform(0, 30, (n, 2))
+    centers = rng.uniform(0, 30, (n, k, 2))
+    radii = rng.uniform(0.5, 2.5, (n, k))
+    mask = rng.random((n, k)) < 0.8
+    mask[:, 0] = True
+    rt, d_max = 0.25, 2.0
+    args = [jnp.asarray(a, jnp.float32) for a in (pos, target, centers, radii)] + [jnp.asarray(mask)]
+    obs = jax.vmap(lambda p, t, c, r, m: observe(p, t, c, r, m, rt, d_max))(*args)
+    dist = np.linalg.norm(centers - pos[:, None], axis=-1)
+    clear = np.where(mask, dist - radii - rt, np.inf)
+    j = np.argmin(clear, axis=1)
+    rows = np.arange(n)
+    R = clear[rows, j]
+    o = centers[rows, j] - pos
+    to_t = target - pos
+    theta = np.arctan2(to_t[:, 1], to_t[:, 0])
+    phi = np.arctan2(o[:, 1], o[:, 0])
+    np.testing.assert_allclose(np.asarray(obs.R, np.float64), R, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(obs.d, np.float64), np.linalg.norm(to_t, axis=-1), rtol=1e-6, atol=1e-5)
+    wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    angles = jax.vmap(lambda o: (o.theta, o.phi))(obs)
+    assert np.max(np.abs(wrap(np.asarray(angles[0], np.float64) - theta))) < 1e-5
+    assert np.max(np.abs(wrap(np.asarray(angles[1], np.float64) - phi))) < 1e-5
+
+
+# ------------------------------------------------------------------ statuses against the plain implementation
+
+
+def test_fast_float32_statuses_match_plain_float64_numpy_on_10k_workspaces():
+    n = 10_000
+    ws = jaxnav.sample_workspaces(jax.random.key(2026), n, jaxnav.WorkspaceConfig())
+    cfg = jaxnav.SimConfig(save_every=0)
+    steps = jaxnav.horizon_steps(ws, cfg, 1.5, multiple=64)
+    cfg = cfg.replace(steps=steps)
+    fast = jaxnav.evaluate(ws, jaxnav.TeacherController(), cfg).episodes
+    plain = numpy_teacher_run([np.asarray(a, np.float64) for a in ws], cfg, steps, dtype=np.float64)
+    fast_status = np.asarray(fast.status)
+    agree = float(np.mean(fast_status == plain["status"]))
+    assert agree >= 0.999, f"statuses agree on {100 * agree:.3f} % of {n} episodes"
+    # Not a vacuous agreement: the episodes end in several different ways.
+    assert len(np.unique(plain["status"])) >= 3
+    both = (fast_status == plain["status"]) & (plain["status"] == jaxnav.Status.REACHED)
+    np.testing.assert_allclose(np.asarray(fast.time)[both], plain["time"][both], rtol=1e-3)
