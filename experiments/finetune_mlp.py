@@ -7,8 +7,9 @@
    with 8 and with 16 obstacles.
 3. Fine-tunes it with `jaxnav.finetune` on fresh random workspaces with 8 to 16
    obstacles (truncated backpropagation, gradient clipping, `jax.checkpoint`),
-   keeping the iterate with the fewest failures on `--val-n` validation
-   workspaces (8 to 16 obstacles, a key of their own).
+   keeping the iterate with the fewest collisions on validation workspaces
+   (`--val-n` with 8 and `--val-n` with 16 obstacles, keys of their own) among
+   those whose success on neither set is below the starting controller's.
 4. Evaluates the tuned controller on the same held-out workspaces.
 
 Writes `experiments/results/finetune_mlp.json` (before/after summaries, settings,
@@ -126,9 +127,8 @@ def main(argv=None) -> int:
     log(f"fine-tuning: {fc.iterations} iterations x {fc.batch} workspaces (8-16 obstacles) x {fc.steps} steps")
     t_tune = time.perf_counter()
     val = None
-    if a.val_n:  # model selection on workspaces apart from both held-out sets
-        vws = jaxnav.sample_workspaces(k_val, a.val_n, train_ws)
-        val = (vws, cfg.replace(steps=jaxnav.horizon_steps(vws, cfg, 2.0, multiple=64), save_every=0))
+    if a.val_n:  # model selection on workspaces apart from both held-out sets, one set per obstacle count
+        val = [held_out(jax.random.fold_in(k_val, k), a.val_n, k, cfg) for k in sets]
     tuned, history = finetune(ctl, k_tune, cfg=cfg, ws_config=train_ws, fc=fc, val=val, val_every=a.val_every)
     tune_s = time.perf_counter() - t_tune
 
@@ -184,10 +184,10 @@ def _plot(history, before, after, path) -> None:
     ax0.grid(alpha=0.3)
     if history.get("val_iteration"):
         axv = ax0.twinx()
-        fail = [100 * (1 - s + c) for s, c in zip(history["val_success"], history["val_collision"])]
-        axv.plot(history["val_iteration"], fail, "o-", color="tab:red", ms=3)
+        coll = [100 * sum(c) / len(c) for c in history["val_collision"]]
+        axv.plot(history["val_iteration"], coll, "o-", color="tab:red", ms=3)
         axv.axvline(history["best_iteration"], color="tab:red", ls=":", lw=1)
-        axv.set_ylabel("validation: failures + collisions, %", color="tab:red")
+        axv.set_ylabel("validation collision rate, % (dotted: selected)", color="tab:red")
     labels, x = [], 0
     for k in before:
         for name, s, color in (("before", before[k], "tab:gray"), ("after", after[k], "tab:blue")):

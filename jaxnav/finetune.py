@@ -150,10 +150,11 @@ def finetune(
 
     The smooth loss is only a proxy for the statuses; with `val` given, the
     controller is evaluated (true statuses, `jaxnav.evaluate`) on those validation
-    workspaces before training and every `val_every` iterations, and the iterate
-    with the fewest failures (`1 - success + collision`, so collisions count
-    twice) is returned, the starting controller included. Keep the validation
-    workspaces apart from any set the result is reported on.
+    workspaces before training and every `val_every` iterations. Returned is the
+    iterate with the fewest collisions (summed over the validation sets) among
+    those whose success rate is on no set below the starting controller's; the
+    starting controller itself if none qualifies. Keep the validation workspaces
+    apart from any set the result is reported on.
 
     Args:
         controller: the starting controller, e.g. an imitation-trained `MLPController`.
@@ -165,14 +166,14 @@ def finetune(
         trainable: `controller -> pytree of bools` marking the leaves to tune; by
             default the network weights and biases of an `MLPController` (input
             scalings and `eps_max` stay fixed), else every float leaf.
-        val: optional `(Workspace, SimConfig)` for model selection (see above).
+        val: optional `(Workspace, SimConfig)`, or a list of them, for model selection (see above).
         val_every: iterations between validation evaluations.
         progress: print a line every few iterations to stderr.
 
     Returns:
         `(tuned_controller, history)`, history a dict of lists `loss`, `grad_norm`,
-        `seconds`; with `val` also `val_iteration`, `val_success`, `val_collision`
-        and `best_iteration` (0: the starting controller).
+        `seconds`; with `val` also `val_iteration`, `val_success` and `val_collision`
+        (per validation, a list over the sets), and `best_iteration` (0: the start).
     """
     cfg = cfg or SimConfig()
     ws_config = ws_config or WorkspaceConfig()
@@ -202,8 +203,10 @@ def finetune(
     if val is not None:
         if int(val_every) < 1:
             raise JaxnavError(f"val_every: need an integer >= 1, got {val_every}")
+        val = [val] if isinstance(val, tuple) and len(val) == 2 and hasattr(val[1], "dt") else list(val)
         history.update(val_iteration=[], val_success=[], val_collision=[], best_iteration=0)
-        best = (_validate(controller, val, robot, history, 0, progress), controller)
+        start = _validate(controller, val, robot, history, 0, progress)
+        best = (start, controller)
     t0 = time.perf_counter()
     for it in range(fc.iterations):
         ws = sample_workspaces(jax.random.fold_in(key, it), fc.batch, ws_config, arm=arm)
@@ -222,32 +225,40 @@ def finetune(
                 flush=True,
             )
         if best is not None and ((it + 1) % val_every == 0 or it == fc.iterations - 1):
-            score = _validate(controller, val, robot, history, it + 1, progress)
-            if score < best[0]:
-                best = (score, controller)
+            res = _validate(controller, val, robot, history, it + 1, progress)
+            if _better(res, best[0], start):
+                best = (res, controller)
                 history["best_iteration"] = it + 1
     if best is not None:
         controller = best[1]
     return controller, history
 
 
-def _validate(controller, val, robot, history, iteration, progress) -> float:
-    """Evaluates on the validation set, records it, and returns the failure score."""
+def _validate(controller, val, robot, history, iteration, progress) -> tuple:
+    """Evaluates on every validation set, records it; returns `(successes, collisions)` per set."""
     from jaxnav.evaluate import evaluate
 
-    ws, cfg = val
-    s = evaluate(ws, controller, cfg, robot)
+    runs = [evaluate(ws, controller, cfg, robot) for ws, cfg in val]
+    succ = tuple(float(r.success_rate) for r in runs)
+    coll = tuple(float(r.collision_rate) for r in runs)
     history["val_iteration"].append(iteration)
-    history["val_success"].append(float(s.success_rate))
-    history["val_collision"].append(float(s.collision_rate))
+    history["val_success"].append(list(succ))
+    history["val_collision"].append(list(coll))
     if progress:
+        per = ", ".join(f"{100 * s_:.2f} % / {100 * c_:.2f} %" for s_, c_ in zip(succ, coll))
         print(
-            f"finetune: validation at iteration {iteration}: success {100 * s.success_rate:.2f} %, "
-            f"collision {100 * s.collision_rate:.2f} %",
-            file=sys.stderr,
-            flush=True,
+            f"finetune: validation at iteration {iteration} (success / collision): {per}", file=sys.stderr, flush=True
         )
-    return float(1.0 - s.success_rate + s.collision_rate)
+    return succ, coll
+
+
+def _better(res, best, start) -> bool:
+    """Selection rule: success on no validation set below the starting controller's, then
+    fewer collisions in total, then more successes in total."""
+    succ, coll = res
+    if any(s_ < s0 for s_, s0 in zip(succ, start[0])):
+        return False
+    return (sum(coll), -sum(succ)) < (sum(best[1]), -sum(best[0]))
 
 
 def default_trainable(controller):

@@ -96,15 +96,19 @@ def test_finetune_updates_only_network_weights():
 def test_validation_selects_an_iterate_and_never_worse_than_the_start():
     ctl = _mlp(1)
     fc = ft.FinetuneConfig(iterations=4, batch=8, steps=60, window=20, lr=0.05)  # large steps: some iterates worsen
-    vws = jaxnav.sample_workspaces(jax.random.key(5), 64, jaxnav.WorkspaceConfig())
-    vcfg = jaxnav.SimConfig(steps=600, save_every=0)
-    tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, val=(vws, vcfg), val_every=2, progress=False)
+    wcfg = jaxnav.WorkspaceConfig()
+    sets = [
+        (jaxnav.sample_workspaces(jax.random.key(5 + i), 64, wcfg), jaxnav.SimConfig(steps=600, save_every=0))
+        for i in range(2)
+    ]
+    tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, val=sets, val_every=2, progress=False)
     assert hist["val_iteration"] == [0, 2, 4]
-    scores = [1 - s + c for s, c in zip(hist["val_success"], hist["val_collision"])]
+    succ, coll = np.array(hist["val_success"]), np.array(hist["val_collision"])  # [validations, sets]
+    eligible = np.all(succ >= succ[0], axis=1)
     best = hist["val_iteration"].index(hist["best_iteration"])
-    assert scores[best] == min(scores)
-    # The returned controller is the selected iterate: evaluating it again gives its recorded score.
-    again = jaxnav.evaluate(vws, tuned, vcfg)
-    assert float(again.success_rate) == hist["val_success"][best]
+    assert eligible[best] and coll[best].sum() == coll[eligible].sum(axis=1).min()
+    # The returned controller is the selected iterate: evaluating it again gives its recorded rates.
+    again = [float(jaxnav.evaluate(ws, tuned, c).success_rate) for ws, c in sets]
+    assert again == hist["val_success"][best]
     with pytest.raises(jaxnav.JaxnavError, match="val_every"):
-        ft.finetune(ctl, jax.random.key(0), fc=fc, val=(vws, vcfg), val_every=0, progress=False)
+        ft.finetune(ctl, jax.random.key(0), fc=fc, val=sets[0], val_every=0, progress=False)
