@@ -7,9 +7,10 @@
    with 8 and with 16 obstacles.
 3. Fine-tunes it with `jaxnav.finetune` on fresh random workspaces with 8 to 16
    obstacles (truncated backpropagation, gradient clipping, `jax.checkpoint`),
-   keeping the iterate with the fewest collisions on validation workspaces
-   (`--val-n` with 8 and `--val-n` with 16 obstacles, keys of their own) among
-   those whose success on neither set is below the starting controller's.
+   keeping the iterate with the fewest collisions on `--val-n` validation
+   workspaces (8 to 16 obstacles, a key of their own; `--val-split per-count`:
+   one set with 8 and one with 16) among those whose validation success is not
+   below the starting controller's.
 4. Evaluates the tuned controller on the same held-out workspaces.
 
 Writes `experiments/results/finetune_mlp.json` (before/after summaries, settings,
@@ -76,6 +77,12 @@ def main(argv=None) -> int:
     p.add_argument("--margin", type=float, default=FinetuneConfig.margin)
     p.add_argument("--val-n", type=int, default=4096, help="validation workspaces for model selection (0: none)")
     p.add_argument("--val-every", type=int, default=10)
+    p.add_argument(
+        "--val-split",
+        choices=("mixed", "per-count"),
+        default="mixed",
+        help="one validation set with 8 to 16 obstacles, or one with 8 and one with 16",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="tiny sizes, a smoke test")
     p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "finetune_mlp.json")
@@ -127,7 +134,10 @@ def main(argv=None) -> int:
     log(f"fine-tuning: {fc.iterations} iterations x {fc.batch} workspaces (8-16 obstacles) x {fc.steps} steps")
     t_tune = time.perf_counter()
     val = None
-    if a.val_n:  # model selection on workspaces apart from both held-out sets, one set per obstacle count
+    if a.val_n and a.val_split == "mixed":  # model selection on workspaces apart from both held-out sets
+        vws = jaxnav.sample_workspaces(k_val, a.val_n, train_ws)
+        val = [(vws, cfg.replace(steps=jaxnav.horizon_steps(vws, cfg, 2.0, multiple=64), save_every=0))]
+    elif a.val_n:
         val = [held_out(jax.random.fold_in(k_val, k), a.val_n, k, cfg) for k in sets]
     tuned, history = finetune(ctl, k_tune, cfg=cfg, ws_config=train_ws, fc=fc, val=val, val_every=a.val_every)
     tune_s = time.perf_counter() - t_tune
@@ -158,6 +168,7 @@ def main(argv=None) -> int:
             "train_obstacles": [8, 16],
             "val_n": a.val_n,
             "val_every": a.val_every,
+            "val_split": a.val_split,
             "tune_seconds": round(tune_s, 1),
             "total_seconds": round(time.perf_counter() - t0, 1),
             "results": rows,

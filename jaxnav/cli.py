@@ -1152,6 +1152,21 @@ def _add_finetune(subparsers) -> None:
         metavar="S",
         help="random seed: training and held-out workspaces come from split(key(S)) (default 0)",
     )
+    g.add_argument(
+        "--val-n",
+        type=_int_at_least(0),
+        default=0,
+        metavar="N",
+        help="keep the iterate with the fewest collisions on N validation workspaces among those whose "
+        "validation success did not drop (default 0: keep the last iterate)",
+    )
+    g.add_argument(
+        "--val-every",
+        type=_int_at_least(1),
+        default=10,
+        metavar="K",
+        help="iterations between validations (default 10)",
+    )
     e = p.add_argument_group("held-out evaluation")
     e.add_argument(
         "--eval-n", type=_int_at_least(1), default=1000, metavar="N", help="held-out workspaces (default 1000)"
@@ -1220,6 +1235,15 @@ def _cmd_finetune(args) -> int:
     ctl, meta = load_mlp(args.params)
     ctl = strong_leaves(ctl)  # so that training and both evaluations compile once each
     train_key, eval_key = jax.random.split(jax.random.key(args.seed))
+    val = None
+    if args.val_n:  # a third key: the validation set is apart from training and held-out workspaces
+        vws = sample(argparse.Namespace(n=args.val_n, seed=args.seed), robot, wcfg, key=jax.random.fold_in(eval_key, 1))
+        val = (
+            vws,
+            choose_steps(
+                argparse.Namespace(steps=args.eval_steps, horizon_factor=args.horizon_factor, quiet=True), vws, cfg
+            ),
+        )
     ws = sample(argparse.Namespace(n=args.eval_n, seed=args.seed), robot, wcfg, key=eval_key)
     eval_cfg = choose_steps(
         argparse.Namespace(steps=args.eval_steps, horizon_factor=args.horizon_factor, quiet=args.quiet), ws, cfg
@@ -1236,6 +1260,8 @@ def _cmd_finetune(args) -> int:
         ws_config=wcfg,
         fc=fc,
         robot=robot if isinstance(robot, RPArm) else None,
+        val=val,
+        val_every=args.val_every,
         progress=progress,
     )
     train_s = time.perf_counter() - t0

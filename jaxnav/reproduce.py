@@ -14,7 +14,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -57,7 +59,7 @@ PRESETS = {
         epochs=10,
         batch_size=256,
         encoding="relative",
-        horizon_factor=2.0,
+        horizon_factor=1.5,
         n_claims=64,
         paper_epochs=60,
     ),
@@ -68,7 +70,7 @@ PRESETS = {
         epochs=20,
         batch_size=256,
         encoding="relative",
-        horizon_factor=2.0,
+        horizon_factor=1.5,
         n_claims=256,
         paper_epochs=300,
     ),
@@ -100,22 +102,31 @@ SUMMARY_COLUMNS = (
 
 
 class _Log:
-    def __init__(self, stream=None):
-        self.stream = stream or sys.stderr
-        self.t0 = time.perf_counter()
-        self.timings = {}
+    """Stage lines with elapsed times; `lane(name)` gives a prefixed view for one lane."""
+
+    def __init__(self, stream=None, parent=None, prefix: str = ""):
+        self.stream = stream or (parent.stream if parent else sys.stderr)
+        self.t0 = parent.t0 if parent else time.perf_counter()
+        self.timings = parent.timings if parent else {}
+        self.prefix = prefix
         self._stage = None
+        self._lock = parent._lock if parent else threading.Lock()
+
+    def lane(self, name: str) -> _Log:
+        return _Log(parent=self, prefix=f"{name}: ")
 
     def stage(self, name: str):
         now = time.perf_counter()
-        if self._stage is not None:
-            self.timings[self._stage] = round(now - self._t_stage, 2)
-        self._stage, self._t_stage = name, now
-        if name:
-            print(f"reproduce: [{now - self.t0:6.1f} s] {name}", file=self.stream, flush=True)
+        with self._lock:
+            if self._stage is not None:
+                self.timings[self.prefix + self._stage] = round(now - self._t_stage, 2)
+            self._stage, self._t_stage = name, now
+            if name:
+                print(f"reproduce: [{now - self.t0:6.1f} s] {self.prefix}{name}", file=self.stream, flush=True)
 
     def __call__(self, msg: str):
-        print(f"reproduce:            {msg}", file=self.stream, flush=True)
+        with self._lock:
+            print(f"reproduce:            {self.prefix}{msg}", file=self.stream, flush=True)
 
 
 def _row(name: str, s: Summary) -> dict:
@@ -348,6 +359,12 @@ def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
 def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = True) -> dict:
     """Runs the whole reproduction and writes its folder.
 
+    The work runs in two lanes at once, since most of it is XLA compilation, which
+    is single-threaded: lane "learned" makes the demonstrations, trains the networks
+    and evaluates them; lane "baselines" evaluates the teacher and APF and checks
+    the paper's claims. Each lane is deterministic and they share no state, so the
+    results do not depend on how the two interleave.
+
     Args:
         out_dir: output directory (created).
         preset: "quick", "default" (about two minutes on a 2-core CPU) or "full".
@@ -361,11 +378,13 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
         raise jaxnav.JaxnavError(f"preset: unknown {preset!r}, expected one of {sorted(PRESETS)}")
     pr = PRESETS[preset]
     out = Path(out_dir)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
     log = _Log() if progress else _Log(stream=open("/dev/null", "w"))  # noqa: SIM115
     key = jax.random.key(seed)
-    k_paper, k_teach, k_train, k_eval, k_arm, k_claims = (jax.random.fold_in(key, i) for i in range(6))
+    keys = dict(
+        zip(("paper", "teach", "train", "eval", "arm", "claims"), (jax.random.fold_in(key, i) for i in range(6)))
+    )
     cfg = SimConfig()
     ws_cfg = WorkspaceConfig(robot_radius=cfg.robot_radius, target_radius=cfg.target_radius)
     results = {
@@ -375,66 +394,48 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
         "sim_config": {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)},
         "workspace_config": dataclasses.asdict(ws_cfg),
     }
-
-    log.stage(f"teacher demonstrations: paper preset (10 workspaces) and {pr.n_teach} workspaces")
-    paper_ds = data.teacher_demonstrations(k_paper, 10, ws_config=ws_cfg, cfg=cfg)
-    big_ds = data.teacher_demonstrations(k_teach, pr.n_teach, ws_config=ws_cfg, cfg=cfg)
-    data.save_dataset(out / "teacher_paper10.npz", paper_ds)
-    data.save_dataset(out / "teacher_large.npz", big_ds)
-    results["data"] = {"paper10": data.label_stats(paper_ds), "large": data.label_stats(big_ds)}
-    log(f"{paper_ds.n:,} + {big_ds.n:,} samples")
-
-    log.stage(f"training ANN1 + ANN2 (width {pr.width}, {pr.encoding} encoding, {pr.epochs} epochs)")
-    tc = TrainConfig(epochs=pr.epochs, batch_size=pr.batch_size, seed=seed)
-    train_ds, val_ds = data.split(big_ds, 0.2, key=k_train)
-    rep = train_controller(train_ds, width=pr.width, encoding=pr.encoding, config=tc, val=val_ds)
-    mlp = rep.controller
-    save_mlp(out / "mlp.npz", mlp, {"preset": preset, "seed": seed})
-    rows = history_rows(rep.ann1, 0, "ANN1") + history_rows(rep.ann2, 0, "ANN2")
-    save_history(rows, out / "training_history.json", out / "training_history.csv")
-    plot_history(rows, fig_dir / "training_loss.png", title=f"ANN1 + ANN2, width {pr.width}, {pr.encoding} encoding")
-    results["training"] = {"held_out": evaluate_networks(mlp, val_ds)}
-    # The paper's own setting: ten workspaces, paper encoding.
-    rep10 = train_controller(paper_ds, width=pr.width, encoding="paper", config=tc.replace(epochs=pr.paper_epochs))
-    mlp10 = rep10.controller
-    save_mlp(out / "mlp_paper10.npz", mlp10, {"preset": preset, "seed": seed})
-    results["training"]["paper10_held_out"] = evaluate_networks(mlp10, val_ds)
-
-    controllers = {
-        "teacher": TeacherController(),
-        f"mlp ({pr.encoding}, {pr.n_teach} ws)": mlp,
-        "mlp (paper encoding, 10 ws)": mlp10,
-        "apf": APFController(),
-    }
-    log.stage(f"Monte Carlo: point mass, {pr.n_eval:,} fresh workspaces x {len(controllers)} controllers")
-    ws = sample_workspaces(k_eval, pr.n_eval, ws_cfg)
-    steps = horizon_steps(ws, cfg, pr.horizon_factor, multiple=64)
-    ev_cfg = cfg.replace(steps=steps, save_every=0)
-    point_rows = []
-    for name, ctl in controllers.items():
-        s = evaluate(ws, ctl, ev_cfg)
-        point_rows.append(_row(name, s))
-        log(f"{name}: success {100 * s.success_rate:.2f} %, collision {100 * s.collision_rate:.2f} %")
-    results["point_mass"] = {"steps": steps, "rows": point_rows}
-
     arm = RPArm(r1=5.0, r_max=30.0, base=(0.0, 0.0))
-    log.stage(f"Monte Carlo: RP arm, {pr.n_eval:,} fresh workspaces x {len(controllers)} controllers")
-    ws_arm = sample_workspaces(k_arm, pr.n_eval, ws_cfg, arm=arm)
-    steps_arm = horizon_steps(ws_arm, cfg, pr.horizon_factor, multiple=64)
-    arm_rows = []
-    for name, ctl in controllers.items():
-        s = evaluate(ws_arm, ctl, cfg.replace(steps=steps_arm, save_every=0), robot=arm)
-        arm_rows.append(_row(name, s))
-        log(f"{name}: success {100 * s.success_rate:.2f} %, joint limit {100 * s.joint_limit_rate:.2f} %")
-    results["arm"] = {"steps": steps_arm, "r1": arm.r1, "r_max": arm.r_max, "base": list(arm.base), "rows": arm_rows}
-
-    log.stage("figures: Fig. 7 scenarios, Fig. 9 arm scenarios, claims")
-    _figures(out, cfg, {"teacher": TeacherController(), "mlp": mlp, "apf": APFController()}, results)
-    results["claims"] = check_claims(k_claims, cfg, pr.n_claims, fig_dir, log)
-
-    log.stage("writing report")
-    write_csv(out / "point_mass.csv", _flat_rows(point_rows))
-    write_csv(out / "arm.csv", _flat_rows(arm_rows))
+    # The evaluation workspaces, drawn once and shared by both lanes.
+    ws = sample_workspaces(keys["eval"], pr.n_eval, ws_cfg)
+    ws_arm = sample_workspaces(keys["arm"], pr.n_eval, ws_cfg, arm=arm)
+    evals = {
+        "point": (ws, cfg.replace(steps=horizon_steps(ws, cfg, pr.horizon_factor, multiple=64), save_every=0), None),
+        "arm": (
+            ws_arm,
+            cfg.replace(steps=horizon_steps(ws_arm, cfg, pr.horizon_factor, multiple=64), save_every=0),
+            arm,
+        ),
+    }
+    figs = _figure_setups(cfg)
+    log.stage(
+        f"two lanes: learned (demonstrations, training, MLP evaluation) | baselines (teacher, APF, claims); "
+        f"{pr.n_eval:,} fresh workspaces per controller and robot"
+    )
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxnav-baselines") as pool:
+        base = pool.submit(_baselines_lane, evals, figs, keys["claims"], cfg, pr, fig_dir, log.lane("baselines"))
+        learned = _learned_lane(out, keys, cfg, ws_cfg, pr, preset, seed, evals, figs, log.lane("learned"))
+        base = base.result()
+    log.stage("figures and report")
+    results["data"] = learned["data"]
+    results["training"] = learned["training"]
+    order = ["teacher", *learned["names"], "apf"]
+    for robot in ("point", "arm"):
+        rows = {**base["rows"][robot], **learned["rows"][robot]}
+        results["point_mass" if robot == "point" else "arm"] = {
+            "steps": evals[robot][1].steps,
+            "rows": [rows[n] for n in order],
+        }
+    results["arm"].update(r1=arm.r1, r_max=arm.r_max, base=list(arm.base))
+    plot_history(
+        learned["history"],
+        fig_dir / "training_loss.png",
+        title=f"ANN1 + ANN2, width {pr.width}, {pr.encoding} encoding",
+    )
+    outs = {fig: {**base["figs"][fig], **learned["figs"][fig]} for fig in figs}
+    _draw_figures(out, figs, outs, results)
+    results["claims"] = base["claims"]
+    write_csv(out / "point_mass.csv", _flat_rows(results["point_mass"]["rows"]))
+    write_csv(out / "arm.csv", _flat_rows(results["arm"]["rows"]))
     write_json(out / "results.json", results)
     (out / "report.md").write_text(_report(results))
     log.stage("")
@@ -444,30 +445,112 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     return results
 
 
-def _figures(out: Path, cfg: SimConfig, controllers: dict, results: dict) -> None:
-    """Fig. 7 (point mass) and Fig. 9 (arm) scenarios: one batched rollout per controller and robot."""
-    import matplotlib.pyplot as plt
+def _learned_lane(out, keys, cfg, ws_cfg, pr, preset, seed, evals, figs, log) -> dict:
+    """Demonstrations, training of ANN1 + ANN2, and the MLPs' evaluations and figure rollouts."""
+    log.stage(f"teacher demonstrations: paper preset (10 workspaces) and {pr.n_teach} workspaces")
+    paper_ds = data.teacher_demonstrations(keys["paper"], 10, ws_config=ws_cfg, cfg=cfg)
+    big_ds = data.teacher_demonstrations(keys["teach"], pr.n_teach, ws_config=ws_cfg, cfg=cfg)
+    data.save_dataset(out / "teacher_paper10.npz", paper_ds)
+    data.save_dataset(out / "teacher_large.npz", big_ds)
+    log(f"{paper_ds.n:,} + {big_ds.n:,} samples")
 
+    log.stage(f"training ANN1 + ANN2 (width {pr.width}, {pr.encoding} encoding, {pr.epochs} epochs)")
+    tc = TrainConfig(epochs=pr.epochs, batch_size=pr.batch_size, seed=seed)
+    train_ds, val_ds = data.split(big_ds, 0.2, key=keys["train"])
+    rep = train_controller(train_ds, width=pr.width, encoding=pr.encoding, config=tc, val=val_ds)
+    mlp = rep.controller
+    save_mlp(out / "mlp.npz", mlp, {"preset": preset, "seed": seed})
+    history = history_rows(rep.ann1, 0, "ANN1") + history_rows(rep.ann2, 0, "ANN2")
+    save_history(history, out / "training_history.json", out / "training_history.csv")
+    training = {"held_out": evaluate_networks(mlp, val_ds)}
+    # The paper's own setting: ten workspaces, paper encoding.
+    rep10 = train_controller(paper_ds, width=pr.width, encoding="paper", config=tc.replace(epochs=pr.paper_epochs))
+    mlp10 = rep10.controller
+    save_mlp(out / "mlp_paper10.npz", mlp10, {"preset": preset, "seed": seed})
+    training["paper10_held_out"] = evaluate_networks(mlp10, val_ds)
+
+    controllers = {f"mlp ({pr.encoding}, {pr.n_teach} ws)": mlp, "mlp (paper encoding, 10 ws)": mlp10}
+    rows = _evaluate_all(controllers, evals, log)
+    log.stage("MLP figure rollouts")
+    fig_outs = _figure_rollouts(figs, {"mlp": mlp})
+    log.stage("")
+    return {
+        "data": {"paper10": data.label_stats(paper_ds), "large": data.label_stats(big_ds)},
+        "training": training,
+        "history": history,
+        "names": list(controllers),
+        "rows": rows,
+        "figs": fig_outs,
+    }
+
+
+def _baselines_lane(evals, figs, key, cfg, pr, fig_dir, log) -> dict:
+    """Teacher and APF evaluations, their figure rollouts, and the claims."""
+    rows = _evaluate_all({"teacher": TeacherController(), "apf": APFController()}, evals, log)
+    log.stage("teacher and APF figure rollouts")
+    outs = _figure_rollouts(figs, {"teacher": TeacherController(), "apf": APFController()})
+    log.stage("the paper's claims")
+    claims = check_claims(key, cfg, pr.n_claims, fig_dir, log)
+    log.stage("")
+    return {"rows": rows, "figs": outs, "claims": claims}
+
+
+def _evaluate_all(controllers: dict, evals: dict, log) -> dict:
+    rows = {}
+    for robot, (ws, ev_cfg, arm) in evals.items():
+        log.stage(f"Monte Carlo, {'point mass' if arm is None else 'RP arm'}: {', '.join(controllers)}")
+        rows[robot] = {}
+        for name, ctl in controllers.items():
+            s = evaluate(ws, ctl, ev_cfg, robot=arm)
+            rows[robot][name] = _row(name, s)
+            extra = (
+                f"collision {100 * s.collision_rate:.2f} %"
+                if arm is None
+                else (f"joint limit {100 * s.joint_limit_rate:.2f} %")
+            )
+            log(f"{name}: success {100 * s.success_rate:.2f} %, {extra}")
+    return rows
+
+
+def _figure_setups(cfg: SimConfig) -> dict:
+    """Fig. 7 (point mass) and Fig. 9 (arm) scenarios: workspaces, config and robot."""
+    setups = {}
     for fig_name, scen, ws, arm in (
         ("fig7", plot.fig7_scenarios(cfg), plot.fig7_workspaces(cfg), None),
         ("fig9", plot.fig9_scenarios(cfg), plot.fig9_workspaces(cfg), plot.fig9_arm()),
     ):
         c = cfg.replace(steps=horizon_steps(ws, cfg, 3.0, multiple=10), save_every=10)
-        outs = {label: jaxnav.rollout(ws, ctl, c, robot=arm) for label, ctl in controllers.items()}
+        setups[fig_name] = (scen, ws, c, arm)
+    return setups
+
+
+def _figure_rollouts(figs: dict, controllers: dict) -> dict:
+    return {
+        fig: {label: jaxnav.rollout(ws, ctl, c, robot=arm) for label, ctl in controllers.items()}
+        for fig, (_, ws, c, arm) in figs.items()
+    }
+
+
+def _draw_figures(out: Path, figs: dict, outs: dict, results: dict) -> None:
+    """Draws the scenario figures (teacher, MLP, APF) and records each episode's status."""
+    import matplotlib.pyplot as plt
+
+    for fig_name, (scen, ws, c, arm) in figs.items():
+        runs = {label: outs[fig_name][label] for label in ("teacher", "mlp", "apf")}
         results[fig_name] = {}
         for i, (name, sc) in enumerate(scen.items()):
             title = f"{name}: start {sc.start} → target {sc.target}"
             if arm is None:
-                fig = plot.scenario_figure(ws, outs, c, index=i, title=title)
+                fig = plot.scenario_figure(ws, runs, c, index=i, title=title)
             else:
-                fig = plot.arm_figure(ws, outs, arm, c, index=i, title=title)
+                fig = plot.arm_figure(ws, runs, arm, c, index=i, title=title)
             save_figure(fig, out / "figures" / f"{name}.png")
             plt.close(fig)
             results[fig_name][name] = {
                 "start": list(sc.start),
                 "target": list(sc.target),
                 "obstacles": [list(o) for o in sc.obstacles],
-                **{label: jaxnav.Status(int(o.status[i])).name for label, o in outs.items()},
+                **{label: jaxnav.Status(int(o.status[i])).name for label, o in runs.items()},
             }
 
 
