@@ -89,7 +89,8 @@ def evaluate_arrays(
 
     Args:
         ws, controller, cfg, robot: as for `rollout`.
-        chunk_size: episodes per compiled call; rounded up to a multiple of the device count.
+        chunk_size: the most episodes per compiled call; the batch is cut into
+            `ceil(B / chunk_size)` equal chunks, each rounded up to a multiple of the device count.
         progress: None, True (print to stderr) or a callable `(done, total)`.
         on_chunk: optional `(index, lo, hi, arrays) -> None` called after each computed chunk.
         load_chunk: optional `(index, lo, hi) -> arrays or None`; a chunk it returns is
@@ -106,7 +107,10 @@ def evaluate_arrays(
         raise JaxnavError(f"chunk_size: need >= 1, got {chunk_size}")
     b = ws.batch_size
     n_dev = jax.local_device_count()
-    size = min(int(chunk_size), b)
+    # As many chunks as `chunk_size` needs, made equal: 10,000 episodes run as 2 x 5,000,
+    # not 8,192 + 1,808 padded to 8,192.
+    n_chunks = -(-b // int(chunk_size))
+    size = -(-b // n_chunks)
     size = -(-size // n_dev) * n_dev
     sharding = NamedSharding(batch_mesh(), P("batch")) if n_dev > 1 else None
     if progress is True:

@@ -359,11 +359,11 @@ def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
 def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = True) -> dict:
     """Runs the whole reproduction and writes its folder.
 
-    The work runs in two lanes at once, since most of it is XLA compilation, which
-    is single-threaded: lane "learned" makes the demonstrations, trains the networks
-    and evaluates them; lane "baselines" evaluates the teacher and APF and checks
-    the paper's claims. Each lane is deterministic and they share no state, so the
-    results do not depend on how the two interleave.
+    The work runs as tasks on two threads, since much of it is XLA compilation,
+    which is single-threaded: the demonstrations and training (which then queue the
+    MLPs' evaluations), the teacher's and APF's evaluations, the figure rollouts and
+    the claims. Each task is deterministic and they share no mutable state, so the
+    results do not depend on how the threads interleave.
 
     Args:
         out_dir: output directory (created).
@@ -407,23 +407,30 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
         ),
     }
     figs = _figure_setups(cfg)
-    log.stage(
-        f"two lanes: learned (demonstrations, training, MLP evaluation) | baselines (teacher, APF, claims); "
-        f"{pr.n_eval:,} fresh workspaces per controller and robot"
-    )
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxnav-baselines") as pool:
-        base = pool.submit(_baselines_lane, evals, figs, keys["claims"], cfg, pr, fig_dir, log.lane("baselines"))
-        learned = _learned_lane(out, keys, cfg, ws_cfg, pr, preset, seed, evals, figs, log.lane("learned"))
-        base = base.result()
+    baselines = {"teacher": TeacherController(), "apf": APFController()}
+    log.stage(f"{pr.n_eval:,} fresh workspaces per controller and robot; tasks on two threads")
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="jaxnav-reproduce") as pool:
+        # The longest chain first: demonstrations, training, then the MLPs' tasks (queued by it).
+        learned = pool.submit(_learn, pool, out, keys, cfg, ws_cfg, pr, preset, seed, evals, figs, log)
+        base_rows = {
+            (robot, name): pool.submit(_evaluate_one, name, ctl, evals[robot], robot, log)
+            for robot in evals
+            for name, ctl in baselines.items()
+        }
+        base_figs = pool.submit(_figure_rollouts, figs, baselines, log.lane("baselines"))
+        claims = pool.submit(check_claims, keys["claims"], cfg, pr.n_claims, fig_dir, log.lane("claims"))
+        learned = learned.result()
+        rows = {k: f.result() for k, f in {**base_rows, **learned["rows"]}.items()}
+        fig_outs = {fig: {**base_figs.result()[fig], **learned["figs"].result()[fig]} for fig in figs}
+        claims = claims.result()
     log.stage("figures and report")
     results["data"] = learned["data"]
     results["training"] = learned["training"]
     order = ["teacher", *learned["names"], "apf"]
-    for robot in ("point", "arm"):
-        rows = {**base["rows"][robot], **learned["rows"][robot]}
+    for robot in evals:
         results["point_mass" if robot == "point" else "arm"] = {
             "steps": evals[robot][1].steps,
-            "rows": [rows[n] for n in order],
+            "rows": [rows[(robot, n)] for n in order],
         }
     results["arm"].update(r1=arm.r1, r_max=arm.r_max, base=list(arm.base))
     plot_history(
@@ -431,9 +438,8 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
         fig_dir / "training_loss.png",
         title=f"ANN1 + ANN2, width {pr.width}, {pr.encoding} encoding",
     )
-    outs = {fig: {**base["figs"][fig], **learned["figs"][fig]} for fig in figs}
-    _draw_figures(out, figs, outs, results)
-    results["claims"] = base["claims"]
+    _draw_figures(out, figs, fig_outs, results)
+    results["claims"] = claims
     write_csv(out / "point_mass.csv", _flat_rows(results["point_mass"]["rows"]))
     write_csv(out / "arm.csv", _flat_rows(results["arm"]["rows"]))
     write_json(out / "results.json", results)
@@ -445,8 +451,9 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     return results
 
 
-def _learned_lane(out, keys, cfg, ws_cfg, pr, preset, seed, evals, figs, log) -> dict:
-    """Demonstrations, training of ANN1 + ANN2, and the MLPs' evaluations and figure rollouts."""
+def _learn(pool, out, keys, cfg, ws_cfg, pr, preset, seed, evals, figs, log) -> dict:
+    """Demonstrations and training of ANN1 + ANN2; queues the MLPs' evaluations and figure rollouts."""
+    log = log.lane("learned")
     log.stage(f"teacher demonstrations: paper preset (10 workspaces) and {pr.n_teach} workspaces")
     paper_ds = data.teacher_demonstrations(keys["paper"], 10, ws_config=ws_cfg, cfg=cfg)
     big_ds = data.teacher_demonstrations(keys["teach"], pr.n_teach, ws_config=ws_cfg, cfg=cfg)
@@ -468,48 +475,36 @@ def _learned_lane(out, keys, cfg, ws_cfg, pr, preset, seed, evals, figs, log) ->
     mlp10 = rep10.controller
     save_mlp(out / "mlp_paper10.npz", mlp10, {"preset": preset, "seed": seed})
     training["paper10_held_out"] = evaluate_networks(mlp10, val_ds)
+    log.stage("")
 
     controllers = {f"mlp ({pr.encoding}, {pr.n_teach} ws)": mlp, "mlp (paper encoding, 10 ws)": mlp10}
-    rows = _evaluate_all(controllers, evals, log)
-    log.stage("MLP figure rollouts")
-    fig_outs = _figure_rollouts(figs, {"mlp": mlp})
-    log.stage("")
+    rows = {
+        (robot, name): pool.submit(_evaluate_one, name, ctl, evals[robot], robot, log)
+        for robot in evals
+        for name, ctl in controllers.items()
+    }
     return {
         "data": {"paper10": data.label_stats(paper_ds), "large": data.label_stats(big_ds)},
         "training": training,
         "history": history,
         "names": list(controllers),
         "rows": rows,
-        "figs": fig_outs,
+        "figs": pool.submit(_figure_rollouts, figs, {"mlp": mlp}, log),
     }
 
 
-def _baselines_lane(evals, figs, key, cfg, pr, fig_dir, log) -> dict:
-    """Teacher and APF evaluations, their figure rollouts, and the claims."""
-    rows = _evaluate_all({"teacher": TeacherController(), "apf": APFController()}, evals, log)
-    log.stage("teacher and APF figure rollouts")
-    outs = _figure_rollouts(figs, {"teacher": TeacherController(), "apf": APFController()})
-    log.stage("the paper's claims")
-    claims = check_claims(key, cfg, pr.n_claims, fig_dir, log)
+def _evaluate_one(name, ctl, setup, robot_name: str, log) -> dict:
+    """One Monte Carlo evaluation, as a report row."""
+    ws, ev_cfg, arm = setup
+    log = log.lane(f"{robot_name}/{name}")
+    log.stage("Monte Carlo")
+    s = evaluate(ws, ctl, ev_cfg, robot=arm)
+    rate = (
+        f"collision {100 * s.collision_rate:.2f} %" if arm is None else f"joint limit {100 * s.joint_limit_rate:.2f} %"
+    )
+    log(f"success {100 * s.success_rate:.2f} %, {rate}")
     log.stage("")
-    return {"rows": rows, "figs": outs, "claims": claims}
-
-
-def _evaluate_all(controllers: dict, evals: dict, log) -> dict:
-    rows = {}
-    for robot, (ws, ev_cfg, arm) in evals.items():
-        log.stage(f"Monte Carlo, {'point mass' if arm is None else 'RP arm'}: {', '.join(controllers)}")
-        rows[robot] = {}
-        for name, ctl in controllers.items():
-            s = evaluate(ws, ctl, ev_cfg, robot=arm)
-            rows[robot][name] = _row(name, s)
-            extra = (
-                f"collision {100 * s.collision_rate:.2f} %"
-                if arm is None
-                else (f"joint limit {100 * s.joint_limit_rate:.2f} %")
-            )
-            log(f"{name}: success {100 * s.success_rate:.2f} %, {extra}")
-    return rows
+    return _row(name, s)
 
 
 def _figure_setups(cfg: SimConfig) -> dict:
@@ -524,11 +519,14 @@ def _figure_setups(cfg: SimConfig) -> dict:
     return setups
 
 
-def _figure_rollouts(figs: dict, controllers: dict) -> dict:
-    return {
-        fig: {label: jaxnav.rollout(ws, ctl, c, robot=arm) for label, ctl in controllers.items()}
+def _figure_rollouts(figs: dict, controllers: dict, log) -> dict:
+    log.stage(f"figure rollouts: {', '.join(controllers)}")
+    outs = {
+        fig: {label: jax.block_until_ready(jaxnav.rollout(ws, ctl, c, robot=arm)) for label, ctl in controllers.items()}
         for fig, (_, ws, c, arm) in figs.items()
     }
+    log.stage("")
+    return outs
 
 
 def _draw_figures(out: Path, figs: dict, outs: dict, results: dict) -> None:
