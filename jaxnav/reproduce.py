@@ -193,23 +193,12 @@ def _flat_rows(rows: list) -> list:
 
 def _lyapunov_rate(ws1, cfg: SimConfig, positions):
     """`dL/dt = grad L . f` (by `jax.jvp`) and `eps` at saved positions `[S, 2]` of one teacher episode."""
-    from jaxnav.robots import PointMass, Scene, cartesian_velocity
+    from jaxnav.integrate import episode_dynamics
+    from jaxnav.robots import PointMass, cartesian_velocity
 
-    start, target, centers, radii, mask, size = (leaf[0] for leaf in ws1)
-    centers, radii, mask = PointMass().obstacles(centers, radii, mask)
-    d0 = jnp.linalg.norm(target - start)
-    dtype = start.dtype
-    scene = Scene(
-        target=target,
-        centers=centers,
-        radii=radii,
-        mask=mask,
-        size=size,
-        v0=jnp.asarray(cfg.v0, dtype),
-        d0=d0,
-        d_max=jnp.asarray(cfg.d_max, dtype),
-        robot_radius=jnp.asarray(cfg.robot_radius, dtype),
-    )
+    ws1 = tuple(leaf[0] for leaf in ws1)
+    scene = episode_dynamics(ws1, TeacherController(), cfg, PointMass()).scene  # as the rollout builds it
+    target, d0 = scene.target, scene.d0
 
     def lyap(p):
         v = jnp.abs(scene.v0) * jnp.sum((target - p) ** 2) / d0**2
