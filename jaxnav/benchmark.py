@@ -27,11 +27,12 @@ import os
 import platform
 import resource
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from jaxnav.io import save_figure
 
 # NumPy implementation ----------------------------------------------------------------
 
@@ -667,19 +668,10 @@ def plot_results(res: dict, path) -> Path:
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent if str(path.parent) else ".")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+        return save_figure(fig, path, dpi=110)  # atomic, with the usual file permissions
     finally:
         plt.close(fig)
-    return path
 
 
 def main(argv=None) -> int:
