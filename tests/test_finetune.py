@@ -33,8 +33,9 @@ def test_gradient_matches_finite_differences_float64():
         ws = tuple(jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if x.dtype != bool else x, tuple(_ws())))
         cfg = jaxnav.SimConfig(dt=0.1, steps=40, save_every=0)
         fc = ft.FinetuneConfig(steps=40, window=40, margin=3.0, softness=0.5)
-        loss = lambda c: ft.batch_loss(c, ws, cfg, fc)  # noqa: E731
-        g = jax.grad(loss)(ctl)
+        # Jitted, so that the sixteen finite-difference evaluations share one compilation.
+        loss = jax.jit(lambda c: ft.batch_loss(c, ws, cfg, fc))
+        g = jax.jit(jax.grad(loss))(ctl)
         leaves, treedef = jax.tree.flatten(ctl)
         gl = jax.tree.leaves(g)
         rng = np.random.default_rng(0)
