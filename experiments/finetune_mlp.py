@@ -110,7 +110,7 @@ def main(argv=None) -> int:
         ).controller
         source = f"trained here: {a.n_teach} teacher workspaces, relative encoding, width 32, 20 epochs"
     # Strongly typed leaves, so the tuned controller reuses the evaluation's compilation.
-    ctl = jax.tree.map(lambda x: jax.numpy.asarray(x, dtype=jax.numpy.asarray(x).dtype), ctl)
+    ctl = jaxnav.strong_leaves(ctl)
 
     sets = {k: held_out(kk, a.eval_n, k, cfg) for k, kk in ((8, k_eval8), (16, k_eval16))}
     before = {}

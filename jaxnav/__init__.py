@@ -1,7 +1,7 @@
 """jaxnav: a differentiable, batched JAX simulator of a neural navigation controller."""
 
 from jaxnav.config import SimConfig, horizon_steps, obstacle_free_time
-from jaxnav.controllers import APFController, StraightController, TeacherController
+from jaxnav.controllers import APFController, StraightController, TeacherController, strong_leaves
 from jaxnav.data import Dataset, load_dataset, paper_demonstrations, save_dataset, teacher_demonstrations
 from jaxnav.errors import JaxnavError
 from jaxnav.evaluate import evaluate, evaluate_arrays

@@ -43,7 +43,7 @@ import numpy as np
 import jaxnav
 from jaxnav import io, plot
 from jaxnav.config import SimConfig, horizon_steps, obstacle_free_time
-from jaxnav.controllers import APFController, TeacherController
+from jaxnav.controllers import APFController, TeacherController, strong_leaves
 from jaxnav.errors import JaxnavError
 from jaxnav.evaluate import evaluate
 from jaxnav.integrate import rollout
@@ -241,15 +241,6 @@ def make_controller(args, name: str | None = None):
         ctl = load_params(path)
         return strong_leaves(ctl.replace(**eps) if eps else ctl)
     raise JaxnavError(f"--controller: unknown controller {name!r} (choose from {', '.join(CONTROLLERS)})")
-
-
-def strong_leaves(tree):
-    """`tree` with every leaf a strongly typed JAX array. A Python float leaf (a loaded
-    `eps_max`, say) is weakly typed, so the same controller after `finetune` (or any array
-    arithmetic) would have another signature and compile its kernels again."""
-    import jax.numpy as jnp
-
-    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), tree)
 
 
 def _check_params(args, names) -> None:

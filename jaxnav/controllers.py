@@ -17,6 +17,17 @@ import jax.numpy as jnp
 from jaxnav import fastmath
 from jaxnav.observe import Observation
 
+
+def strong_leaves(tree):
+    """`tree` with every leaf a strongly typed JAX array of its own dtype.
+
+    A Python float leaf (a default `eps_max`, a value read from JSON) is weakly
+    typed, so the same controller after an optimiser update (or any array
+    arithmetic) would have another signature and compile its kernels again.
+    """
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), tree)
+
+
 HALF_PI = math.pi / 2
 
 

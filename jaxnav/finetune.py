@@ -28,6 +28,7 @@ import numpy as np
 import optax
 
 from jaxnav.config import SimConfig
+from jaxnav.controllers import strong_leaves
 from jaxnav.errors import JaxnavError
 from jaxnav.integrate import episode_dynamics
 from jaxnav.robots import PointMass
@@ -187,7 +188,7 @@ def finetune(
         optax.multi_transform({"train": optax.adam(fc.lr), "freeze": optax.set_to_zero()}, lambda _: labels),
     )
     # Strongly typed array leaves, so the first update does not change the signature and recompile.
-    controller = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), controller)
+    controller = strong_leaves(controller)
     state = opt.init(controller)
 
     @jax.jit

@@ -9,7 +9,6 @@ import contextlib
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -42,7 +41,7 @@ def _mlp(seed: int) -> MLPController:
     a1 = make_net(init_mlp(k1, [3, 6, 1]), np.zeros(3, np.float32), np.ones(3, np.float32))
     a2 = make_net(init_mlp(k2, [3, 6, 1]), np.zeros(3, np.float32), np.ones(3, np.float32))
     # Strongly typed leaves, as `load_mlp` and training produce them.
-    return jax.tree.map(lambda x: jnp.asarray(x, jnp.asarray(x).dtype), MLPController(ann1=a1, ann2=a2))
+    return jaxnav.strong_leaves(MLPController(ann1=a1, ann2=a2))
 
 
 def _variants():
