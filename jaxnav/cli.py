@@ -1229,12 +1229,8 @@ def _cmd_finetune(args) -> int:
     val = None
     if args.val_n:  # a third key: the validation set is apart from training and held-out workspaces
         vws = sample(argparse.Namespace(n=args.val_n, seed=args.seed), robot, wcfg, key=jax.random.fold_in(eval_key, 1))
-        val = (
-            vws,
-            choose_steps(
-                argparse.Namespace(steps=args.eval_steps, horizon_factor=args.horizon_factor, quiet=True), vws, cfg
-            ),
-        )
+        quiet = argparse.Namespace(steps=args.eval_steps, horizon_factor=args.horizon_factor, quiet=True)
+        val = [(vws, choose_steps(quiet, vws, cfg))]
     ws = sample(argparse.Namespace(n=args.eval_n, seed=args.seed), robot, wcfg, key=eval_key)
     eval_cfg = choose_steps(
         argparse.Namespace(steps=args.eval_steps, horizon_factor=args.horizon_factor, quiet=args.quiet), ws, cfg

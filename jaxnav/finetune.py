@@ -30,6 +30,7 @@ import optax
 from jaxnav.config import SimConfig
 from jaxnav.controllers import strong_leaves
 from jaxnav.errors import JaxnavError
+from jaxnav.evaluate import evaluate
 from jaxnav.integrate import episode_dynamics
 from jaxnav.robots import PointMass
 from jaxnav.workspace import WorkspaceConfig, sample_workspaces
@@ -167,7 +168,7 @@ def finetune(
         trainable: `controller -> pytree of bools` marking the leaves to tune; by
             default the network weights and biases of an `MLPController` (input
             scalings and `eps_max` stay fixed), else every float leaf.
-        val: optional `(Workspace, SimConfig)`, or a list of them, for model selection (see above).
+        val: optional list of `(Workspace, SimConfig)` pairs for model selection (see above).
         val_every: iterations between validation evaluations.
         progress: print a line every few iterations to stderr.
 
@@ -204,7 +205,7 @@ def finetune(
     if val is not None:
         if int(val_every) < 1:
             raise JaxnavError(f"val_every: need an integer >= 1, got {val_every}")
-        val = [val] if isinstance(val, tuple) and len(val) == 2 and hasattr(val[1], "dt") else list(val)
+        val = list(val)
         history.update(val_iteration=[], val_success=[], val_collision=[], best_iteration=0)
         start = _validate(controller, val, robot, history, 0, progress)
         best = (start, controller)
@@ -237,8 +238,6 @@ def finetune(
 
 def _validate(controller, val, robot, history, iteration, progress) -> tuple:
     """Evaluates on every validation set, records it; returns `(successes, collisions)` per set."""
-    from jaxnav.evaluate import evaluate
-
     runs = [evaluate(ws, controller, cfg, robot) for ws, cfg in val]
     succ = tuple(float(r.success_rate) for r in runs)
     coll = tuple(float(r.collision_rate) for r in runs)

@@ -112,4 +112,4 @@ def test_validation_selects_an_iterate_and_never_worse_than_the_start():
     again = [float(jaxnav.evaluate(ws, tuned, c).success_rate) for ws, c in sets]
     assert again == hist["val_success"][best]
     with pytest.raises(jaxnav.JaxnavError, match="val_every"):
-        ft.finetune(ctl, jax.random.key(0), fc=fc, val=sets[0], val_every=0, progress=False)
+        ft.finetune(ctl, jax.random.key(0), fc=fc, val=sets[:1], val_every=0, progress=False)
