@@ -33,7 +33,7 @@ from jaxnav.errors import JaxnavError
 from jaxnav.evaluate import evaluate
 from jaxnav.integrate import episode_dynamics
 from jaxnav.robots import PointMass
-from jaxnav.workspace import WorkspaceConfig, sample_workspaces
+from jaxnav.workspace import SAMPLE_BLOCK, WorkspaceConfig, sample_workspaces
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,7 +160,9 @@ def finetune(
 
     Args:
         controller: the starting controller, e.g. an imitation-trained `MLPController`.
-        key: randomness for the training workspaces (fresh ones every iteration).
+        key: randomness for the training workspaces (fresh ones every iteration; iteration
+            `i` uses rows `(i % g) * batch ...` of the draw `fold_in(key, i // g)`, `g =
+            max(1, SAMPLE_BLOCK // batch)`).
         cfg: `SimConfig` of the training episodes.
         ws_config: how training workspaces are drawn.
         fc: `FinetuneConfig`.
@@ -209,10 +211,18 @@ def finetune(
         history.update(val_iteration=[], val_success=[], val_collision=[], best_iteration=0)
         start = _validate(controller, val, robot, history, 0, progress)
         best = (start, controller)
+    # The sampler draws whole blocks of SAMPLE_BLOCK workspaces, so one call serves
+    # `group` iterations; drawing per iteration cost a block each time (0.3 s of a
+    # 1.1 s iteration at batch 128).
+    group = max(1, SAMPLE_BLOCK // fc.batch)
     t0 = time.perf_counter()
     for it in range(fc.iterations):
-        ws = sample_workspaces(jax.random.fold_in(key, it), fc.batch, ws_config, arm=arm)
-        controller, state, loss, gnorm = update(controller, state, tuple(ws))
+        if it % group == 0:  # kept on the host: slicing there compiles nothing
+            drawn = sample_workspaces(jax.random.fold_in(key, it // group), group * fc.batch, ws_config, arm=arm)
+            drawn = [np.asarray(a) for a in drawn]
+        lo = (it % group) * fc.batch
+        ws = tuple(a[lo : lo + fc.batch] for a in drawn)
+        controller, state, loss, gnorm = update(controller, state, ws)
         loss, gnorm = float(loss), float(gnorm)
         if not np.isfinite(loss):
             raise JaxnavError(f"finetune: the loss became non-finite at iteration {it}; lower lr")
