@@ -540,41 +540,15 @@ def run_benchmark(
     res = dict(meta=meta)
     log(f"main table: B={p['batch']}, K={p['obstacles']}, {p['steps']} steps ({p['numpy_steps']} for NumPy)")
     res["main"] = _main_table(p["batch"], p["obstacles"], p["steps"], p["numpy_steps"], p["repeats"], log)
-    log("scaling with the batch size")
-    scaling = dict(
-        batch=_scaling(
-            "batch",
-            p["batch_sizes"],
-            p["batch"],
-            p["obstacles"],
-            p["steps"],
-            p["numpy_steps"],
-            max(1, p["repeats"] // 2),
-            log,
-        )
-    )
-    log("scaling with the obstacle count")
-    scaling["obstacles"] = _scaling(
-        "obstacles",
-        p["obstacle_counts"],
-        p["batch"],
-        p["obstacles"],
-        p["steps"],
-        p["numpy_steps"],
-        max(1, p["repeats"] // 2),
-        log,
-    )
-    log("scaling with the number of steps")
-    scaling["steps"] = _scaling(
-        "steps",
-        p["step_counts"],
-        p["batch"],
-        p["obstacles"],
-        p["steps"],
-        p["numpy_steps"],
-        max(1, p["repeats"] // 2),
-        log,
-    )
+    scaling = {}
+    for kind, values, label in (
+        ("batch", p["batch_sizes"], "the batch size"),
+        ("obstacles", p["obstacle_counts"], "the obstacle count"),
+        ("steps", p["step_counts"], "the number of steps"),
+    ):
+        log(f"scaling with {label}")
+        args = (p["batch"], p["obstacles"], p["steps"], p["numpy_steps"], max(1, p["repeats"] // 2), log)
+        scaling[kind] = _scaling(kind, values, *args)
     res["scaling"] = scaling
     log(f"gradients: B={p['grad_batch']}, {p['grad_steps']} steps")
     res["gradients"] = _gradients(p["grad_batch"], p["grad_steps"], p["grad_repeats"], log)
