@@ -117,10 +117,15 @@ def _unpack(z):
 # Private switches of the hot loop, for `jaxnav.benchmark`'s ablations; not an API.
 _TUNING = dict(store="cond", pack=True, devices="auto")
 
-# Per-computation XLA options of the jitted entry points (no global flags are set):
-# let LLVM use 512-bit vectors where the CPU has them (AVX-512); measured 1.5-2x on
-# the simulation loop. Other backends ignore CPU options.
-COMPILER_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
+# Per-computation XLA options of the top-level jitted entry points (no global flags
+# are set; other backends ignore CPU options), each measured with `jaxnav.benchmark`:
+# - 512-bit vectors where the CPU has them (AVX-512): 1.5-2x on the simulation loop;
+# - region-based copy insertion: without it XLA copies carry buffers of the time loop
+#   every step (memmove was 6 % of a profile); 1.2-1.3x, bit-identical results.
+COMPILER_OPTIONS = {
+    "xla_cpu_prefer_vector_width": 512,
+    "xla_cpu_copy_insertion_use_region_analysis": True,
+}
 
 
 def _one(cfg: SimConfig, dtype):
@@ -620,7 +625,7 @@ def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
     if not isinstance(cfg, SimConfig):
         raise JaxnavError(f"cfg: expected a jaxnav.SimConfig, got {type(cfg).__name__}")
     cfg.validate()
-    if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((ws, cfg))):
+    if _traced((ws, cfg)):
         return
     b, k = ws.radii.shape
     shapes = dict(start=(b, 2), target=(b, 2), centers=(b, k, 2), radii=(b, k), mask=(b, k), size=(b, 2))
@@ -633,10 +638,19 @@ def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
         robot.validate(ws, cfg)
 
 
-# No compiler_options here: this jit must nest inside users' jit and grad.
-@partial(jax.jit, static_argnames=("remat",))
-def _rollout_batch(ws, controller, cfg, robot, remat=False):
+def _rollout_impl(ws, controller, cfg, robot, remat=False):
     return simulate(tuple(ws), controller, cfg, robot, trajectory=True, remat=remat)
+
+
+# Two jits of the same function: the plain one nests inside users' jit and grad (where
+# compiler options do not apply); the other, for calls on concrete arrays, carries
+# COMPILER_OPTIONS (1.4-1.7x on the teacher rollout, measured).
+_rollout_batch = jax.jit(_rollout_impl, static_argnames=("remat",))
+_rollout_top = jax.jit(_rollout_impl, static_argnames=("remat",), compiler_options=COMPILER_OPTIONS)
+
+
+def _traced(tree) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(tree))
 
 
 @partial(jax.jit, static_argnames=("block",), compiler_options=COMPILER_OPTIONS)
@@ -673,7 +687,8 @@ def rollout(ws: Workspace, controller, cfg: SimConfig, robot=None, *, remat=Fals
     robot = PointMass() if robot is None else robot
     check_inputs(ws, cfg, robot)
     remat = remat if isinstance(remat, bool) else int(remat)
-    out = _rollout_batch(ws, controller, cfg, robot, remat=remat)
+    run = _rollout_batch if _traced((ws, controller, cfg, robot)) else _rollout_top
+    out = run(ws, controller, cfg, robot, remat=remat)
     every = cfg.save_every or cfg.steps
     times = jnp.arange(cfg.steps // every + 1, dtype=ws.start.dtype) * every * jnp.asarray(cfg.dt, ws.start.dtype)
     return RolloutOutput(times=times, **out)

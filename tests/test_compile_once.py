@@ -84,3 +84,17 @@ def test_the_counter_sees_a_recompilation():
     with count_compilations() as events:
         jax.block_until_ready(jaxnav.rollout(ws, jaxnav.TeacherController(), cfg.replace(steps=STEPS + 16)))
     assert events
+
+
+def test_top_level_rollout_equals_nested_rollout():
+    """`rollout` on concrete arrays runs a jit with COMPILER_OPTIONS; inside a user's jit
+    it runs the plain one. Same statuses, floats up to the vectorisation's last bits."""
+    ws = jaxnav.sample_workspaces(jax.random.key(3), B, WS_CONFIG)
+    cfg = jaxnav.SimConfig(steps=STEPS, save_every=16)
+    top = jaxnav.rollout(ws, jaxnav.TeacherController(), cfg)
+    nested = jax.jit(lambda ws, cfg: jaxnav.rollout(ws, jaxnav.TeacherController(), cfg))(ws, cfg)
+    np.testing.assert_array_equal(np.asarray(top.status), np.asarray(nested.status))
+    for name in ("positions", "eps", "time", "path_length", "min_clearance", "final_distance"):
+        np.testing.assert_allclose(
+            np.asarray(getattr(top, name)), np.asarray(getattr(nested, name)), rtol=2e-6, atol=1e-6, err_msg=name
+        )
