@@ -229,10 +229,10 @@ def _compiled(fun, *args, **static):
 
 
 def _rollout_fn(ws, controller, cfg, robot=None):
-    from jaxnav.integrate import _rollout_batch
+    from jaxnav.integrate import _rollout_top
     from jaxnav.robots import PointMass
 
-    return _compiled(_rollout_batch, ws, controller, cfg, PointMass() if robot is None else robot)
+    return _compiled(_rollout_top, ws, controller, cfg, PointMass() if robot is None else robot)
 
 
 def _final_fn(ws, controller, cfg, robot=None):
@@ -261,7 +261,25 @@ def _workspaces(n: int, k: int, seed: int = 0, arm=None):
 # Sections ----------------------------------------------------------------------------
 
 
+def _one_device(ws, controller, cfg):
+    """The top-level rollout traced with the batch split over the local devices switched off."""
+    import jax
+
+    from jaxnav import integrate
+    from jaxnav.robots import PointMass
+
+    old = integrate._TUNING["devices"]
+    integrate._TUNING["devices"] = 1
+    try:  # a jit of its own: the shared one's cache does not know the switch
+        fun = jax.jit(integrate._rollout_impl, compiler_options=integrate.COMPILER_OPTIONS)
+        return _compiled(fun, ws, controller, cfg, PointMass())
+    finally:
+        integrate._TUNING["devices"] = old
+
+
 def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
+    import jax
+
     from jaxnav.config import SimConfig
     from jaxnav.controllers import APFController, TeacherController
     from jaxnav.evaluate import evaluate_arrays
@@ -285,6 +303,8 @@ def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
         ctl = _mlp_controller(enc)
         if ctl is not None:
             variants.append((f"mlp10_{enc}_rollout", lambda ctl=ctl: _rollout_fn(ws, ctl, cfg)))
+    if len(jax.local_devices()) > 1:  # what the batch split over the devices brings
+        variants.append(("teacher_rollout_one_device", lambda: _one_device(ws, TeacherController(), cfg)))
     for name, make in variants:
         fn, lower_s, comp_s = make()
         _block(fn())  # first run (allocations, page faults) outside the timing
@@ -528,6 +548,7 @@ def run_benchmark(
         cpu_count=os.cpu_count(),
         backend=jax.default_backend(),
         devices=[str(d) for d in jax.local_devices()],
+        batch_split_over_devices=len(jax.local_devices()) > 1,
         dtype=str(jax.numpy.zeros(()).dtype),
         compiler_options=COMPILER_OPTIONS,
         fastmath_error_bounds=fastmath.max_error_table(),
@@ -664,13 +685,13 @@ def main(argv=None) -> int:
         type=int,
         default=None,
         help="split the batch over this many XLA CPU devices (jax_num_cpu_devices; must be set "
-        "before JAX starts, so only from this command line)",
+        "before JAX starts, so only from this command line); default: one per CPU core, 1 to "
+        "run on a single device",
     )
     args = ap.parse_args(argv)
-    if args.cpu_devices:
-        import jax
+    from jaxnav.distributed import set_cpu_devices
 
-        jax.config.update("jax_num_cpu_devices", int(args.cpu_devices))
+    set_cpu_devices(args.cpu_devices)
     overrides = {
         k: v for k, v in dict(batch=args.batch, steps=args.steps, repeats=args.repeats).items() if v is not None
     }

@@ -172,3 +172,22 @@ def test_process_share_is_plain_sampling_in_one_process():
         np.testing.assert_array_equal(x, y)
     with pytest.raises(jaxnav.JaxnavError, match="shares"):
         jaxnav.sample_shares(jax.random.key(0), 7, shares=2)
+
+
+_DEVICES = "import jax; from jaxnav.distributed import set_cpu_devices; set_cpu_devices({n}); print(jax.device_count())"
+
+
+@pytest.mark.parametrize(
+    "n, env, expected", [(None, {}, os.cpu_count() or 1), (3, {}, 3), (3, {"JAX_NUM_CPU_DEVICES": "2"}, 2)]
+)
+def test_set_cpu_devices(n, env, expected):
+    """One XLA CPU device per core by default; an explicit setting of the user's wins."""
+    r = subprocess.run(
+        [sys.executable, "-c", _DEVICES.format(n=n)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=_env(JAX_PLATFORMS="cpu", **env),
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert int(r.stdout.split()[-1]) == expected
