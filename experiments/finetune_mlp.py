@@ -36,6 +36,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import jaxnav  # noqa: E402
 from jaxnav import data  # noqa: E402
+from jaxnav.distributed import set_cpu_devices  # noqa: E402
 from jaxnav.finetune import FinetuneConfig, finetune  # noqa: E402
 from jaxnav.io import write_json  # noqa: E402
 from jaxnav.netfile import load_mlp, save_mlp  # noqa: E402
@@ -75,6 +76,7 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--w-clearance", type=float, default=FinetuneConfig.w_clearance)
     p.add_argument("--margin", type=float, default=FinetuneConfig.margin)
+    p.add_argument("--w-anchor", type=float, default=FinetuneConfig.w_anchor)
     p.add_argument("--val-n", type=int, default=4096, help="validation workspaces for model selection (0: none)")
     p.add_argument("--val-every", type=int, default=10)
     p.add_argument(
@@ -87,6 +89,7 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="tiny sizes, a smoke test")
     p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "finetune_mlp.json")
     a = p.parse_args(argv)
+    set_cpu_devices()  # evaluations split over one XLA CPU device per core
     if a.quick:
         a.n_teach, a.eval_n, a.iterations, a.batch, a.steps, a.window, a.val_n = 64, 500, 5, 16, 200, 50, 256
 
@@ -129,6 +132,7 @@ def main(argv=None) -> int:
         lr=a.lr,
         w_clearance=a.w_clearance,
         margin=a.margin,
+        w_anchor=a.w_anchor,
     )
     train_ws = jaxnav.WorkspaceConfig(n_obstacles=(8, 16))
     log(f"fine-tuning: {fc.iterations} iterations x {fc.batch} workspaces (8-16 obstacles) x {fc.steps} steps")

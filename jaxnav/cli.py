@@ -1123,6 +1123,14 @@ def _add_finetune(subparsers) -> None:
         help=f"global gradient-norm clip (default {fc.clip_norm:g})",
     )
     g.add_argument(
+        "--w-anchor",
+        type=_non_negative,
+        default=fc.w_anchor,
+        metavar="W",
+        help="weight of the anchor term, the squared turn-angle change from the starting controller "
+        f"along the trajectory (default {fc.w_anchor:g}: off)",
+    )
+    g.add_argument(
         "--obstacles",
         type=_int_range,
         default=_WS.n_obstacles,
@@ -1209,6 +1217,7 @@ def _cmd_finetune(args) -> int:
         window=args.window,
         lr=args.lr,
         clip_norm=args.clip_norm,
+        w_anchor=args.w_anchor,
     )
     fc.check()
     robot = make_robot(args)

@@ -6,7 +6,11 @@ hard statuses replaced by smooth terms so that gradients carry information:
 - progress: the final distance to the target, `d(T) / d0`;
 - time: the mean of `d(t) / d0` over the episode (reaching sooner lowers it);
 - clearance: a softplus barrier `s * softplus((margin - c) / s)` on the clearance
-  `c` to the nearest obstacle and to the walls, averaged over the episode.
+  `c` to the nearest obstacle and to the walls, averaged over the episode;
+- anchor (optional): the squared difference between the tuned controller's turn
+  angle and the starting controller's at the same state, averaged over the
+  episode. It keeps the behaviour that already works: without it the tuned
+  networks, which cannot see the walls, traded collisions for exits.
 
 An episode stops contributing once it enters the target disk or its clearance
 goes negative (what the evaluator calls REACHED and COLLIDED / OUT_OF_BOUNDS).
@@ -47,7 +51,8 @@ class FinetuneConfig:
         window: truncated-backpropagation window, in steps.
         lr: Adam learning rate.
         clip_norm: global gradient-norm clip.
-        w_progress, w_time, w_clearance: weights of the three loss terms.
+        w_progress, w_time, w_clearance: weights of the progress, time and barrier terms.
+        w_anchor: weight of the anchor term (`(eps - eps_start)^2`, radians^2); 0 turns it off.
         margin: clearance below which the barrier acts, length.
         softness: the barrier's softplus width, length.
         remat: rematerialise each step in the backward pass.
@@ -62,6 +67,7 @@ class FinetuneConfig:
     w_progress: float = 1.0
     w_time: float = 0.5
     w_clearance: float = 4.0
+    w_anchor: float = 0.0
     margin: float = 0.5
     softness: float = 0.1
     remat: bool = True
@@ -73,13 +79,15 @@ class FinetuneConfig:
         for name in ("lr", "clip_norm", "softness"):
             if not float(getattr(self, name)) > 0:
                 raise JaxnavError(f"{name}: must be positive, got {getattr(self, name)}")
+        if not float(self.w_anchor) >= 0:
+            raise JaxnavError(f"w_anchor: must be >= 0, got {self.w_anchor}")
 
 
 def _barrier(c, margin, softness):
     return softness * jax.nn.softplus((margin - c) / softness)
 
 
-def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None) -> jax.Array:
+def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None, reference=None) -> jax.Array:
     """The smooth loss of one training episode (no batch axis).
 
     Args:
@@ -88,12 +96,19 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         cfg: `SimConfig` (`dt`, `v0`, `d_max`, radii).
         fc: `FinetuneConfig` (its static ints set the horizon and window).
         robot: None (point mass) or `RPArm`.
+        reference: the starting controller, for the anchor term (needed when
+            `fc.w_anchor > 0`; not differentiated).
 
     Returns:
-        A scalar: `w_progress * d(T)/d0 + w_time * mean d/d0 + w_clearance * mean barrier`.
+        A scalar: `w_progress * d(T)/d0 + w_time * mean d/d0 + w_clearance * mean barrier
+        (+ w_anchor * mean (eps - eps_ref)^2)`.
     """
     robot = PointMass() if robot is None else robot
     dyn = episode_dynamics(ws1, controller, cfg, robot)
+    anchored = fc.w_anchor > 0
+    if anchored and reference is None:
+        raise JaxnavError("episode_loss: w_anchor > 0 needs the reference (starting) controller")
+    ref_field = episode_dynamics(ws1, jax.lax.stop_gradient(reference), cfg, robot).field if anchored else None
     scene = dyn.scene
     dtype = scene.d0.dtype
     rT = jnp.asarray(cfg.target_radius, dtype)
@@ -119,7 +134,10 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         z = jax.tree.map(lambda a, b: jnp.where(alive, a, b), z1, z)
         k1 = jax.tree.map(lambda a, b: jnp.where(alive, a, b), k1n, k1)
         d_last = jnp.where(alive, ratio, d_last)
-        term = jnp.where(alive, fc.w_time * ratio + fc.w_clearance * barrier, 0.0)
+        term = fc.w_time * ratio + fc.w_clearance * barrier
+        if anchored:
+            term = term + fc.w_anchor * (aux.eps - ref_field(z1)[1].eps) ** 2
+        term = jnp.where(alive, term, 0.0)
         alive = alive & (aux.d > rT) & (clear > 0)
         return (z, k1, alive, d_last), term
 
@@ -130,9 +148,9 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
     return fc.w_progress * d_last + jnp.sum(terms) / fc.steps
 
 
-def batch_loss(controller, ws: tuple, cfg: SimConfig, fc: FinetuneConfig, robot=None) -> jax.Array:
+def batch_loss(controller, ws: tuple, cfg: SimConfig, fc: FinetuneConfig, robot=None, reference=None) -> jax.Array:
     """Mean `episode_loss` over a batch of workspaces (tuple of `[B, ...]` arrays)."""
-    return jnp.mean(jax.vmap(lambda w: episode_loss(w, controller, cfg, fc, robot))(ws))
+    return jnp.mean(jax.vmap(lambda w: episode_loss(w, controller, cfg, fc, robot, reference))(ws))
 
 
 def finetune(
@@ -192,11 +210,12 @@ def finetune(
     )
     # Strongly typed array leaves, so the first update does not change the signature and recompile.
     controller = strong_leaves(controller)
+    reference = controller
     state = opt.init(controller)
 
     @jax.jit
-    def update(ctl, state, ws):
-        loss, grads = jax.value_and_grad(batch_loss)(ctl, ws, cfg, fc, robot)
+    def update(ctl, state, ws, reference):
+        loss, grads = jax.value_and_grad(batch_loss)(ctl, ws, cfg, fc, robot, reference)
         gnorm = optax.tree.norm(grads)
         updates, state = opt.update(grads, state, ctl)
         return optax.apply_updates(ctl, updates), state, loss, gnorm
@@ -222,7 +241,7 @@ def finetune(
             drawn = [np.asarray(a) for a in drawn]
         lo = (it % group) * fc.batch
         ws = tuple(a[lo : lo + fc.batch] for a in drawn)
-        controller, state, loss, gnorm = update(controller, state, ws)
+        controller, state, loss, gnorm = update(controller, state, ws, reference)
         loss, gnorm = float(loss), float(gnorm)
         if not np.isfinite(loss):
             raise JaxnavError(f"finetune: the loss became non-finite at iteration {it}; lower lr")

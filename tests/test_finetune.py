@@ -113,3 +113,25 @@ def test_validation_selects_an_iterate_and_never_worse_than_the_start():
     assert again == hist["val_success"][best]
     with pytest.raises(jaxnav.JaxnavError, match="val_every"):
         ft.finetune(ctl, jax.random.key(0), fc=fc, val=sets[:1], val_every=0, progress=False)
+
+
+def test_anchor_term_is_zero_at_the_start_and_grows_with_the_change():
+    ws = tuple(_ws())
+    cfg = jaxnav.SimConfig(dt=0.1, steps=60, save_every=0)
+    plain = ft.FinetuneConfig(steps=60, window=30)
+    anchored = ft.FinetuneConfig(steps=60, window=30, w_anchor=5.0)
+    start = _mlp(0)
+    moved = jax.tree.map(lambda x: x * 1.3, start)
+    loss = jax.jit(
+        lambda c, fc_w, ref: ft.batch_loss(c, ws, cfg, plain if fc_w == 0 else anchored, None, ref), static_argnums=1
+    )
+    # At the reference itself the anchor adds nothing, and its gradient vanishes there.
+    np.testing.assert_allclose(float(loss(start, 1, start)), float(loss(start, 0, start)), rtol=1e-6)
+    g_plain = jax.grad(lambda c: ft.batch_loss(c, ws, cfg, plain))(start)
+    g_anch = jax.grad(lambda c: ft.batch_loss(c, ws, cfg, anchored, None, start))(start)
+    for a, b in zip(jax.tree.leaves(g_plain), jax.tree.leaves(g_anch)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-7)
+    # Away from it the anchor costs something.
+    assert float(loss(moved, 1, start)) > float(loss(moved, 0, start)) + 1e-4
+    with pytest.raises(jaxnav.JaxnavError, match="reference"):
+        ft.batch_loss(start, ws, cfg, anchored)
