@@ -28,6 +28,7 @@ import platform
 import resource
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -271,7 +272,9 @@ def _one_device(ws, controller, cfg):
     old = integrate._TUNING["devices"]
     integrate._TUNING["devices"] = 1
     try:  # a jit of its own: the shared one's cache does not know the switch
-        fun = jax.jit(integrate._rollout_impl, compiler_options=integrate.COMPILER_OPTIONS)
+        fun = jax.jit(
+            partial(integrate._rollout_impl, unroll=integrate.UNROLL), compiler_options=integrate.COMPILER_OPTIONS
+        )
         return _compiled(fun, ws, controller, cfg, PointMass())
     finally:
         integrate._TUNING["devices"] = old
@@ -445,7 +448,9 @@ def _ablations(batch, k, steps, repeats, log) -> dict:
         try:
             opts = integrate.COMPILER_OPTIONS if wide else {}
             f = jax.jit(
-                lambda ws, c, cfg: integrate.simulate(tuple(ws), c, cfg, PointMass(), trajectory=True),
+                lambda ws, c, cfg: integrate.simulate(
+                    tuple(ws), c, cfg, PointMass(), trajectory=True, unroll=integrate.UNROLL
+                ),
                 compiler_options=opts,
             )
             fn, _, comp = _compiled(f, ws, TeacherController(), cfg)

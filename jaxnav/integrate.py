@@ -23,7 +23,9 @@ How the hot loop is kept fast on XLA CPU (each measured, see
   reduction; bit-exact, gradient-neutral);
 - the nearest obstacle is one variadic reduction (`jaxnav.observe.nearest`);
 - `sin`/`cos`/`atan2` are the polynomials of `jaxnav.fastmath` in float32;
-- large batches are cut into chunks that keep the obstacle arrays in cache.
+- large batches are cut into chunks that keep the obstacle arrays in cache;
+- at top level the time loop is unrolled twice (`UNROLL`: fewer loop iterations
+  and buffer hand-overs; 1.1-1.3x, same bits).
 """
 
 from __future__ import annotations
@@ -122,6 +124,12 @@ _TUNING = dict(store="cond", pack=True, devices="auto")
 # - 512-bit vectors where the CPU has them (AVX-512): 1.5-2x on the simulation loop;
 # - region-based copy insertion: without it XLA copies carry buffers of the time loop
 #   every step (memmove was 6 % of a profile); 1.2-1.3x, bit-identical results.
+# RK4 steps per iteration of the time loop in the top-level entry points (`rollout` on
+# concrete arrays, `final_batch`): 1.1-1.3x, same bits. Not under users' jit or grad:
+# inside checkpointed blocks unrolling made the backward pass slower and its compilation
+# several times longer (measured).
+UNROLL = 2
+
 COMPILER_OPTIONS = {
     "xla_cpu_prefer_vector_width": 512,
     "xla_cpu_copy_insertion_use_region_analysis": True,
@@ -384,17 +392,20 @@ def _axes_minor(tree, batched):
     return moved, axes
 
 
-def _scan_steps(step, carry, i0, n: int, remat):
+def _scan_steps(step, carry, i0, n: int, remat, unroll: int = 1):
     """`n` steps from step index `i0`; remat: False, True (checkpoint blocks of
-    about sqrt(n) steps, nested) or an int block size."""
+    about sqrt(n) steps, nested) or an int block size; `unroll`: steps per loop
+    iteration without remat."""
     if n == 0:
         return carry
 
     def one(c, i):
         return step(c, i), None
 
+    unroll = 1 if remat else max(1, min(n, int(unroll)))
+
     def plain(c, i_start, m):
-        c, _ = jax.lax.scan(one, c, i_start + jnp.arange(m, dtype=jnp.int32))
+        c, _ = jax.lax.scan(one, c, i_start + jnp.arange(m, dtype=jnp.int32), unroll=min(m, unroll))
         return c
 
     if not remat:
@@ -415,7 +426,7 @@ def _scan_steps(step, carry, i0, n: int, remat):
     return carry
 
 
-def _simulate_chunk(wsT, controller, cfg: SimConfig, robot, axes, *, trajectory: bool, remat, block: int):
+def _simulate_chunk(wsT, controller, cfg: SimConfig, robot, axes, *, trajectory: bool, remat, block: int, unroll: int):
     """Runs one chunk whose arrays have the batch as their last axis."""
     ws_axes, ctl_axes, cfg_axes, robot_axes = axes
 
@@ -432,7 +443,7 @@ def _simulate_chunk(wsT, controller, cfg: SimConfig, robot, axes, *, trajectory:
         saved_b = jax.vmap(_episode_saved, in_axes=(-1, robot_axes), out_axes=0)
 
         def save_block(c, b):
-            c = _scan_steps(step, c, b * every, every, remat)
+            c = _scan_steps(step, c, b * every, every, remat, unroll)
             return c, saved_b(c, robot)
 
         first = saved_b(carry, robot)
@@ -452,11 +463,11 @@ def _simulate_chunk(wsT, controller, cfg: SimConfig, robot, axes, *, trajectory:
 
     def body(state):
         b, c = state
-        return b + 1, _scan_steps(step, c, b * blk, blk, False)
+        return b + 1, _scan_steps(step, c, b * blk, blk, False, unroll)
 
     _, carry = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry))
     if rest:
-        carry = _scan_steps(step, carry, n_blocks * blk, rest, False)
+        carry = _scan_steps(step, carry, n_blocks * blk, rest, False, unroll)
     return finish(carry, scene, cfg)
 
 
@@ -471,14 +482,14 @@ def _pad_batch(tree, flags, size: int):
     return jax.tree.map(pad, tree, flags)
 
 
-def _simulate_local(args, flags, *, trajectory: bool, remat, block: int, chunk: int | None) -> dict:
+def _simulate_local(args, flags, *, trajectory: bool, remat, block: int, chunk: int | None, unroll: int) -> dict:
     """`simulate` on one device: chunks of the batch, run one after the other."""
     ws, controller, cfg, robot = args
     b = ws[0].shape[0]
     k = ws[3].shape[1] + (0 if isinstance(robot, PointMass) else 1)
     size = chunk_size(b, k, jnp.dtype(ws[0].dtype).itemsize) if chunk is None else max(1, min(int(chunk), b))
     moved, axes = _axes_minor(args, flags)
-    run = partial(_simulate_chunk, axes=axes, trajectory=trajectory, remat=remat, block=block)
+    run = partial(_simulate_chunk, axes=axes, trajectory=trajectory, remat=remat, block=block, unroll=unroll)
     if size >= b:
         return run(*moved)
     n_chunks = -(-b // size)
@@ -517,6 +528,7 @@ def simulate(
     block: int = 64,
     batched=None,
     chunk: int | None = None,
+    unroll: int = 1,
 ) -> dict:
     """The batched driver behind `rollout`, `evaluate` and the single-episode functions.
 
@@ -535,6 +547,8 @@ def simulate(
         batched: optional pytree of bools `(ws, controller, cfg, robot)`; default:
             only the workspace arrays are batched.
         chunk: episodes per chunk and device (default `chunk_size(B, K)`).
+        unroll: RK4 steps per iteration of the time loop where it is not rematerialised
+            (same results; the top-level entry points use `UNROLL`).
 
     Returns:
         A dict of per-episode arrays with the leading batch axis (the fields of
@@ -545,7 +559,9 @@ def simulate(
     args = (ws, controller, cfg, robot)
     if batched is None:
         batched = (tuple(True for _ in ws),) + tuple(jax.tree.map(lambda _: False, a) for a in args[1:])
-    local = partial(_simulate_local, flags=batched, trajectory=trajectory, remat=remat, block=block, chunk=chunk)
+    local = partial(
+        _simulate_local, flags=batched, trajectory=trajectory, remat=remat, block=block, chunk=chunk, unroll=unroll
+    )
     b = ws[0].shape[0]
     devices = _devices_for(b)
     if not devices:
@@ -638,15 +654,17 @@ def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
         robot.validate(ws, cfg)
 
 
-def _rollout_impl(ws, controller, cfg, robot, remat=False):
-    return simulate(tuple(ws), controller, cfg, robot, trajectory=True, remat=remat)
+def _rollout_impl(ws, controller, cfg, robot, remat=False, unroll=1):
+    return simulate(tuple(ws), controller, cfg, robot, trajectory=True, remat=remat, unroll=unroll)
 
 
 # Two jits of the same function: the plain one nests inside users' jit and grad (where
 # compiler options do not apply); the other, for calls on concrete arrays, carries
 # COMPILER_OPTIONS (1.4-1.7x on the teacher rollout, measured).
-_rollout_batch = jax.jit(_rollout_impl, static_argnames=("remat",))
-_rollout_top = jax.jit(_rollout_impl, static_argnames=("remat",), compiler_options=COMPILER_OPTIONS)
+_rollout_batch = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"))
+_rollout_top = jax.jit(
+    partial(_rollout_impl, unroll=UNROLL), static_argnames=("remat",), compiler_options=COMPILER_OPTIONS
+)
 
 
 def _traced(tree) -> bool:
@@ -660,7 +678,7 @@ def final_batch(ws: tuple, controller, cfg: SimConfig, robot=None, block: int = 
     The per-episode arrays of `evaluate` for one chunk: every episode run to its
     end (early exit per chunk), no trajectory.
     """
-    return simulate(tuple(ws), controller, cfg, robot, trajectory=False, block=block)
+    return simulate(tuple(ws), controller, cfg, robot, trajectory=False, block=block, unroll=UNROLL)
 
 
 def rollout(ws: Workspace, controller, cfg: SimConfig, robot=None, *, remat=False) -> RolloutOutput:
