@@ -8,12 +8,19 @@ hard statuses replaced by smooth terms so that gradients carry information:
 - clearance: a softplus barrier `s * softplus((margin - c) / s)` on the clearance
   `c` to the nearest obstacle and to the walls, averaged over the episode;
 - anchor (optional): the squared difference between the tuned controller's turn
-  angle and the starting controller's at the same state, averaged over the
-  episode. It keeps the behaviour that already works: without it the tuned
-  networks, which cannot see the walls, traded collisions for exits.
+  angle and a reference controller's at the same state, averaged over the
+  episode. With the starting controller as the reference it keeps the behaviour
+  that already works; with the teacher it is on-policy imitation inside the
+  differentiable rollout (the states are the tuned controller's own, as in
+  DAgger), which corrects the imitation errors that compound along a trajectory.
 
-An episode stops contributing once it enters the target disk or its clearance
-goes negative (what the evaluator calls REACHED and COLLIDED / OUT_OF_BOUNDS).
+An episode stops moving once it enters the target disk or its clearance goes
+negative (what the evaluator calls REACHED and COLLIDED / OUT_OF_BOUNDS). A reached
+episode then stops contributing; a failed one (with `hold_failures`, the default)
+keeps paying the time and barrier cost of its last step for the rest of the
+horizon, as a robot that stays where it hit would. Without that, ending an
+episode early by a collision or an exit would save the time cost of the steps
+left, a reward for failing.
 Backpropagation is truncated to windows of `window` steps (the state is cut from
 the graph at window starts) and each step is rematerialised in the backward
 pass (`jax.checkpoint`), so memory does not grow with the horizon beyond the
@@ -34,9 +41,11 @@ import optax
 from jaxnav.config import SimConfig
 from jaxnav.controllers import strong_leaves
 from jaxnav.errors import JaxnavError
-from jaxnav.evaluate import evaluate
+from jaxnav.evaluate import evaluate, evaluate_arrays
 from jaxnav.integrate import episode_dynamics
+from jaxnav.metrics import Episodes, summarize
 from jaxnav.robots import PointMass
+from jaxnav.status import Status
 from jaxnav.workspace import SAMPLE_BLOCK, WorkspaceConfig, sample_workspaces
 
 
@@ -52,10 +61,12 @@ class FinetuneConfig:
         lr: Adam learning rate.
         clip_norm: global gradient-norm clip.
         w_progress, w_time, w_clearance: weights of the progress, time and barrier terms.
-        w_anchor: weight of the anchor term (`(eps - eps_start)^2`, radians^2); 0 turns it off.
+        w_anchor: weight of the anchor term (`(eps - eps_ref)^2`, radians^2); 0 turns it off.
         margin: clearance below which the barrier acts, length.
         softness: the barrier's softplus width, length.
         remat: rematerialise each step in the backward pass.
+        hold_failures: a collided or departed episode keeps its last step's cost until
+            the horizon (see the module docstring); False: it stops contributing.
     """
 
     iterations: int = 150
@@ -71,6 +82,7 @@ class FinetuneConfig:
     margin: float = 0.5
     softness: float = 0.1
     remat: bool = True
+    hold_failures: bool = True
 
     def check(self) -> None:
         for name in ("iterations", "batch", "steps", "window"):
@@ -96,8 +108,8 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         cfg: `SimConfig` (`dt`, `v0`, `d_max`, radii).
         fc: `FinetuneConfig` (its static ints set the horizon and window).
         robot: None (point mass) or `RPArm`.
-        reference: the starting controller, for the anchor term (needed when
-            `fc.w_anchor > 0`; not differentiated).
+        reference: the controller of the anchor term (needed when `fc.w_anchor > 0`;
+            not differentiated).
 
     Returns:
         A scalar: `w_progress * d(T)/d0 + w_time * mean d/d0 + w_clearance * mean barrier
@@ -107,7 +119,7 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
     dyn = episode_dynamics(ws1, controller, cfg, robot)
     anchored = fc.w_anchor > 0
     if anchored and reference is None:
-        raise JaxnavError("episode_loss: w_anchor > 0 needs the reference (starting) controller")
+        raise JaxnavError("episode_loss: w_anchor > 0 needs a reference controller")
     ref_field = episode_dynamics(ws1, jax.lax.stop_gradient(reference), cfg, robot).field if anchored else None
     scene = dyn.scene
     dtype = scene.d0.dtype
@@ -116,7 +128,7 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
     (w, h) = scene.size[0], scene.size[1]
 
     def step(carry, i):
-        z, k1, alive, d_last = carry
+        z, k1, alive, d_last, held = carry
         # Truncated backpropagation: each window starts from a constant state. The
         # carried k1 = f(z; params) is recomputed there from the cut state, keeping
         # its dependence on the parameters. `i` is not batched, so under vmap this
@@ -134,17 +146,21 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         z = jax.tree.map(lambda a, b: jnp.where(alive, a, b), z1, z)
         k1 = jax.tree.map(lambda a, b: jnp.where(alive, a, b), k1n, k1)
         d_last = jnp.where(alive, ratio, d_last)
-        term = fc.w_time * ratio + fc.w_clearance * barrier
+        cost = fc.w_time * ratio + fc.w_clearance * barrier
+        term = cost
         if anchored:
             term = term + fc.w_anchor * (aux.eps - ref_field(z1)[1].eps) ** 2
-        term = jnp.where(alive, term, 0.0)
+        term = jnp.where(alive, term, held)
+        failed = alive & (aux.d > rT) & ~(clear > 0)
+        if fc.hold_failures:
+            held = jnp.where(failed, cost, held)
         alive = alive & (aux.d > rT) & (clear > 0)
-        return (z, k1, alive, d_last), term
+        return (z, k1, alive, d_last, held), term
 
     body = jax.checkpoint(step) if fc.remat else step
     k10, _ = dyn.field(dyn.z0)  # recomputed at i = 0; gives the carry its type
-    init = (dyn.z0, k10, jnp.ones((), bool), jnp.ones((), dtype))
-    (_, _, _, d_last), terms = jax.lax.scan(body, init, jnp.arange(fc.steps))
+    init = (dyn.z0, k10, jnp.ones((), bool), jnp.ones((), dtype), jnp.zeros((), dtype))
+    (_, _, _, d_last, _), terms = jax.lax.scan(body, init, jnp.arange(fc.steps))
     return fc.w_progress * d_last + jnp.sum(terms) / fc.steps
 
 
@@ -164,6 +180,9 @@ def finetune(
     trainable=None,
     val=None,
     val_every: int = 10,
+    pool=None,
+    pool_fraction: float = 0.5,
+    reference=None,
     progress: bool = True,
 ):
     """Optimises a controller's parameters through differentiable rollouts.
@@ -190,6 +209,14 @@ def finetune(
             scalings and `eps_max` stay fixed), else every float leaf.
         val: optional list of `(Workspace, SimConfig)` pairs for model selection (see above).
         val_every: iterations between validation evaluations.
+        pool: optional `Workspace` of chosen training cases (for example those where the
+            starting controller collides or nearly does, see `hard_workspaces`); each batch
+            then takes `round(pool_fraction * batch)` of them (going through the pool in a
+            random order, reshuffled every pass) and the rest fresh random ones. Its
+            obstacle slots must match `ws_config`'s draws.
+        pool_fraction: share of each batch taken from `pool`, in `[0, 1]`.
+        reference: the anchor term's controller (`fc.w_anchor > 0`): by default the
+            starting controller; `TeacherController()` for on-policy imitation.
         progress: print a line every few iterations to stderr.
 
     Returns:
@@ -210,7 +237,7 @@ def finetune(
     )
     # Strongly typed array leaves, so the first update does not change the signature and recompile.
     controller = strong_leaves(controller)
-    reference = controller
+    reference = controller if reference is None else strong_leaves(reference)
     state = opt.init(controller)
 
     @jax.jit
@@ -233,14 +260,23 @@ def finetune(
     # The sampler draws whole blocks of SAMPLE_BLOCK workspaces, so one call serves
     # `group` iterations; drawing per iteration cost a block each time (0.3 s of a
     # 1.1 s iteration at batch 128).
-    group = max(1, SAMPLE_BLOCK // fc.batch)
+    pool = None if pool is None else tuple(np.asarray(a) for a in pool)  # (a Workspace indexes its batch)
+    n_pool = _pool_share(pool, pool_fraction, fc.batch)
+    n_fresh = fc.batch - n_pool
+    pool_key = jax.random.fold_in(key, 2**31 - 1)  # no fold of the sampler's reaches it
+    group = max(1, SAMPLE_BLOCK // max(1, n_fresh))
     t0 = time.perf_counter()
     for it in range(fc.iterations):
-        if it % group == 0:  # kept on the host: slicing there compiles nothing
-            drawn = sample_workspaces(jax.random.fold_in(key, it // group), group * fc.batch, ws_config, arm=arm)
+        if n_fresh and it % group == 0:  # kept on the host: slicing there compiles nothing
+            drawn = sample_workspaces(jax.random.fold_in(key, it // group), group * n_fresh, ws_config, arm=arm)
             drawn = [np.asarray(a) for a in drawn]
-        lo = (it % group) * fc.batch
-        ws = tuple(a[lo : lo + fc.batch] for a in drawn)
+        parts = []
+        if n_fresh:
+            lo = (it % group) * n_fresh
+            parts.append(tuple(a[lo : lo + n_fresh] for a in drawn))
+        if n_pool:
+            parts.append(_pool_batch(pool, pool_key, it, n_pool))
+        ws = tuple(np.concatenate(cols) for cols in zip(*parts))
         controller, state, loss, gnorm = update(controller, state, ws, reference)
         loss, gnorm = float(loss), float(gnorm)
         if not np.isfinite(loss):
@@ -263,6 +299,44 @@ def finetune(
     if best is not None:
         controller = best[1]
     return controller, history
+
+
+def _pool_share(pool, fraction: float, batch: int) -> int:
+    if pool is None:
+        return 0
+    if not 0.0 <= float(fraction) <= 1.0:
+        raise JaxnavError(f"pool_fraction: need a number in [0, 1], got {fraction}")
+    n = int(round(float(fraction) * batch))
+    if n and int(np.shape(pool[0])[0]) < 1:
+        raise JaxnavError("pool: an empty Workspace")
+    return n
+
+
+def _pool_batch(pool, key, it: int, n: int) -> tuple:
+    """Rows `it * n ...` of the pool in passes, each pass in its own random order (host arrays)."""
+    size = int(np.shape(pool[0])[0])
+    rows = np.arange(it * n, (it + 1) * n)
+    order = {}
+    for p in np.unique(rows // size):
+        order[p] = np.asarray(jax.random.permutation(jax.random.fold_in(key, int(p)), size))
+    idx = np.array([order[r // size][r % size] for r in rows])
+    return tuple(np.asarray(a)[idx] for a in pool)
+
+
+def hard_workspaces(controller, ws, cfg: SimConfig, robot=None, *, clearance: float = 0.1):
+    """The workspaces of `ws` where `controller` collides or passes within `clearance`.
+
+    For `finetune(..., pool=...)`: training then sees the rare cases the smooth loss
+    should fix, not only random ones. Runs `jaxnav.evaluate`'s kernel once.
+
+    Returns:
+        `(hard, summary)`: a `Workspace` of the selected rows, and the evaluation `Summary`.
+    """
+    arrays = evaluate_arrays(ws, controller, cfg, robot)
+    status, clear = np.asarray(arrays["status"]), np.asarray(arrays["min_clearance"])
+    keep = (status == Status.COLLIDED) | ((status != Status.NUMERICAL) & (clear < clearance))
+    hard = type(ws)(*(np.asarray(a)[keep] for a in ws))
+    return hard, summarize(Episodes.from_arrays(arrays, float(cfg.target_radius)))
 
 
 def _validate(controller, val, robot, history, iteration, progress) -> tuple:

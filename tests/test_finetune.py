@@ -135,3 +135,54 @@ def test_anchor_term_is_zero_at_the_start_and_grows_with_the_change():
     assert float(loss(moved, 1, start)) > float(loss(moved, 0, start)) + 1e-4
     with pytest.raises(jaxnav.JaxnavError, match="reference"):
         ft.batch_loss(start, ws, cfg, anchored)
+
+
+def test_pool_batches_visit_every_pool_row_once_per_pass():
+    pool = tuple(np.arange(10 * k).reshape(10, k) for k in (2, 2, 6, 3, 3, 2))
+    key = jax.random.key(0)
+    rows = np.concatenate([ft._pool_batch(pool, key, it, 4)[0][:, 0] // 2 for it in range(5)])  # 20 rows: 2 passes
+    assert sorted(rows[:10]) == list(range(10)) and sorted(rows[10:]) == list(range(10))
+    assert list(rows[:10]) != list(range(10))  # shuffled
+    np.testing.assert_array_equal(
+        rows, np.concatenate([ft._pool_batch(pool, key, it, 4)[0][:, 0] // 2 for it in range(5)])
+    )
+
+
+def test_hard_workspaces_keep_collisions_and_near_misses():
+    # Episode 0 drives straight into an obstacle, episode 1 passes it with 0.05 of
+    # clearance, episode 2 has a free path.
+    ws = jaxnav.make_workspaces(
+        [[3.0, 12.0], [3.0, 12.0], [3.0, 12.0]],
+        [[27.0, 12.0], [27.0, 12.0], [27.0, 12.0]],
+        [[[15.0, 12.0]], [[15.0, 14.55]], [[15.0, 20.0]]],
+        [[2.0], [2.0], [2.0]],
+    )
+    cfg = jaxnav.SimConfig(steps=2000, save_every=0, robot_radius=0.5)
+    hard, summary = ft.hard_workspaces(jaxnav.StraightController(), ws, cfg, clearance=0.1)
+    np.testing.assert_allclose(np.asarray(hard.centers)[:, 0, 1], [12.0, 14.55], rtol=1e-6)
+    assert summary.n == 3 and summary.collision_rate == pytest.approx(1 / 3)
+
+
+def test_finetune_with_a_pool_mixes_it_into_every_batch():
+    ctl = _mlp(2)
+    fc = ft.FinetuneConfig(iterations=3, batch=8, steps=40, window=20)
+    pool = jaxnav.sample_workspaces(jax.random.key(9), 5, jaxnav.WorkspaceConfig())
+    tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, pool=pool, pool_fraction=0.5, progress=False)
+    assert len(hist["loss"]) == 3 and all(np.isfinite(hist["loss"]))
+    only_pool, _ = ft.finetune(ctl, jax.random.key(1), fc=fc, pool=pool, pool_fraction=1.0, progress=False)
+    assert jax.tree.structure(only_pool) == jax.tree.structure(ctl)
+    with pytest.raises(jaxnav.JaxnavError, match="pool_fraction"):
+        ft.finetune(ctl, jax.random.key(0), fc=fc, pool=pool, pool_fraction=1.5, progress=False)
+
+
+def test_a_failed_episode_keeps_paying_its_last_cost():
+    # Straight towards the target through an obstacle: a collision early in the horizon.
+    ws = tuple(_ws())
+    cfg = jaxnav.SimConfig(dt=0.1, steps=200, save_every=0)
+    ctl = jaxnav.StraightController()
+    held = ft.FinetuneConfig(steps=200, window=50)
+    dropped = ft.FinetuneConfig(steps=200, window=50, hold_failures=False)
+    out = jaxnav.rollout(jaxnav.make_workspaces(*[np.asarray(a) for a in ws[:4]]), ctl, cfg)
+    assert list(np.asarray(out.status)) == [jaxnav.Status.COLLIDED] * 2
+    # Without holding, colliding early would save the time cost of the remaining steps.
+    assert float(ft.batch_loss(ctl, ws, cfg, held)) > float(ft.batch_loss(ctl, ws, cfg, dropped)) + 0.1
