@@ -1166,6 +1166,24 @@ def _add_finetune(subparsers) -> None:
         metavar="K",
         help="iterations between validations (default 10)",
     )
+    g.add_argument(
+        "--pool-n",
+        type=_int_at_least(0),
+        default=0,
+        metavar="N",
+        help="draw N more training workspaces, keep those where the starting controller collides or "
+        "passes within --pool-clearance (within --steps), and mix them into every batch (default 0: none)",
+    )
+    g.add_argument(
+        "--pool-clearance", type=_non_negative, default=0.1, metavar="C", help="near-miss clearance (default 0.1)"
+    )
+    g.add_argument(
+        "--pool-fraction",
+        type=_non_negative,
+        default=0.5,
+        metavar="F",
+        help="share of each batch taken from the pool, in [0, 1] (default 0.5)",
+    )
     e = p.add_argument_group("held-out evaluation")
     e.add_argument(
         "--eval-n", type=_int_at_least(1), default=1000, metavar="N", help="held-out workspaces (default 1000)"
@@ -1206,7 +1224,7 @@ def side_by_side(before: dict, after: dict, title: str = "") -> str:
 
 
 def _cmd_finetune(args) -> int:
-    from jaxnav.finetune import FinetuneConfig, finetune, plot_history
+    from jaxnav.finetune import FinetuneConfig, finetune, hard_workspaces, plot_history
     from jaxnav.netfile import load_mlp, save_mlp
 
     out_dir = _check_out_dir(args.out)
@@ -1246,6 +1264,19 @@ def _cmd_finetune(args) -> int:
     )
     progress = not args.quiet
 
+    pool = None
+    if args.pool_n:  # a fourth key, apart from training, validation and held-out workspaces
+        mined = sample(
+            argparse.Namespace(n=args.pool_n, seed=args.seed), robot, wcfg, key=jax.random.fold_in(eval_key, 2)
+        )
+        pool, mined_summary = hard_workspaces(ctl, mined, cfg, robot, clearance=args.pool_clearance)
+        _info(
+            args,
+            f"pool: {pool.batch_size:,} of {args.pool_n:,} workspaces with a collision or a near miss "
+            f"(collision rate {100 * mined_summary.collision_rate:.2f} % within {cfg.steps} steps)",
+        )
+        if pool.batch_size == 0:
+            pool = None
     _info(args, f"evaluating {args.params} on {args.eval_n:,} held-out workspaces")
     before = evaluate(ws, ctl, eval_cfg, robot, chunk_size=args.chunk_size, progress=progress)
     t0 = time.perf_counter()
@@ -1258,6 +1289,8 @@ def _cmd_finetune(args) -> int:
         robot=robot if isinstance(robot, RPArm) else None,
         val=val,
         val_every=args.val_every,
+        pool=pool,
+        pool_fraction=args.pool_fraction,
         progress=progress,
     )
     train_s = time.perf_counter() - t0
@@ -1276,6 +1309,12 @@ def _cmd_finetune(args) -> int:
         seed=args.seed,
         keys="training from split(key(seed))[0] folded with the iteration, held-out from split(key(seed))[1]",
         eval_n=args.eval_n,
+        pool=dict(
+            n=args.pool_n,
+            kept=0 if pool is None else pool.batch_size,
+            clearance=args.pool_clearance,
+            fraction=args.pool_fraction,
+        ),
         eval_steps_auto=args.eval_steps is None,
         train_s=round(train_s, 3),
     )

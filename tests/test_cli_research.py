@@ -283,6 +283,18 @@ def test_finetune_writes_its_files(tiny_net, tmp_path, capsys):
     assert _summary_fields(tmp_path / "e" / "summary.json")["n"] == after["n"]
 
 
+def test_finetune_with_a_pool_of_hard_workspaces(tiny_net, tmp_path, capsys):
+    out = tmp_path / "ftp"
+    argv = ["finetune", "--params", tiny_net, "--iterations", "2", "--batch", "8", "--steps", "64", "--window", "32"]
+    argv += ["--obstacles", "8:8", "--eval-n", "8", "--eval-steps", "64", "--pool-n", "256", "--pool-clearance", "1.0"]
+    code, stdout, err = run([*argv, "--w-anchor", "0.5", "--out", out], capsys)
+    assert code == 0, err
+    record = io.read_json(out / "finetune.json")
+    pool = record["settings"]["pool"]
+    assert pool["n"] == 256 and 0 < pool["kept"] < 256 and f"pool: {pool['kept']:,} of 256" in err
+    assert record["settings"]["finetune"]["w_anchor"] == 0.5
+
+
 def test_neural_commands_are_registered(capsys):
     for command in ("teach", "train", "record"):
         code, out, _ = run([command, "--help"], capsys)
