@@ -37,7 +37,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import jaxnav  # noqa: E402
 from jaxnav import data  # noqa: E402
 from jaxnav.distributed import set_cpu_devices  # noqa: E402
-from jaxnav.finetune import FinetuneConfig, finetune  # noqa: E402
+from jaxnav.finetune import FinetuneConfig, default_trainable, finetune, hard_workspaces  # noqa: E402
 from jaxnav.io import write_json  # noqa: E402
 from jaxnav.netfile import load_mlp, save_mlp  # noqa: E402
 
@@ -77,6 +77,27 @@ def main(argv=None) -> int:
     p.add_argument("--w-clearance", type=float, default=FinetuneConfig.w_clearance)
     p.add_argument("--margin", type=float, default=FinetuneConfig.margin)
     p.add_argument("--w-anchor", type=float, default=FinetuneConfig.w_anchor)
+    p.add_argument(
+        "--anchor-to",
+        choices=("start", "teacher"),
+        default="start",
+        help="the anchor term's reference: the starting MLP, or the teacher (on-policy imitation)",
+    )
+    p.add_argument(
+        "--pool-n",
+        type=int,
+        default=0,
+        help="mine this many random training workspaces for the starting controller's collisions and "
+        "near misses (min clearance < --pool-clearance within the training horizon); 0: no pool",
+    )
+    p.add_argument("--pool-clearance", type=float, default=0.1)
+    p.add_argument(
+        "--train",
+        choices=("both", "ann1", "ann2"),
+        default="both",
+        help="which network's weights to tune (the other stays as trained)",
+    )
+    p.add_argument("--pool-fraction", type=float, default=0.5, help="share of each batch from the pool")
     p.add_argument("--val-n", type=int, default=4096, help="validation workspaces for model selection (0: none)")
     p.add_argument("--val-every", type=int, default=10)
     p.add_argument(
@@ -143,7 +164,31 @@ def main(argv=None) -> int:
         val = [(vws, cfg.replace(steps=jaxnav.horizon_steps(vws, cfg, 2.0, multiple=64), save_every=0))]
     elif a.val_n:
         val = [held_out(jax.random.fold_in(k_val, k), a.val_n, k, cfg) for k in sets]
-    tuned, history = finetune(ctl, k_tune, cfg=cfg, ws_config=train_ws, fc=fc, val=val, val_every=a.val_every)
+    pool, pool_info = None, None
+    if a.pool_n:
+        mined = jaxnav.sample_workspaces(jax.random.fold_in(key, 5), a.pool_n, train_ws)
+        pool, s_ = hard_workspaces(ctl, mined, cfg.replace(steps=fc.steps, save_every=0), clearance=a.pool_clearance)
+        pool_info = dict(
+            mined=a.pool_n,
+            kept=int(pool.batch_size),
+            clearance=a.pool_clearance,
+            fraction=a.pool_fraction,
+            collision_rate_of_start=s_.collision_rate,
+        )
+        log(f"pool: {pool.batch_size} of {a.pool_n} mined workspaces (collisions {100 * s_.collision_rate:.2f} %)")
+    tuned, history = finetune(
+        ctl,
+        k_tune,
+        cfg=cfg,
+        ws_config=train_ws,
+        fc=fc,
+        val=val,
+        val_every=a.val_every,
+        pool=pool,
+        pool_fraction=a.pool_fraction,
+        trainable=_trainable(a.train),
+        reference=jaxnav.TeacherController() if a.anchor_to == "teacher" else None,
+    )
     tune_s = time.perf_counter() - t_tune
 
     after = {}
@@ -173,6 +218,9 @@ def main(argv=None) -> int:
             "val_n": a.val_n,
             "val_every": a.val_every,
             "val_split": a.val_split,
+            "pool": pool_info,
+            "trained": a.train,
+            "anchor_to": a.anchor_to,
             "tune_seconds": round(tune_s, 1),
             "total_seconds": round(time.perf_counter() - t0, 1),
             "results": rows,
@@ -190,6 +238,22 @@ def main(argv=None) -> int:
         )
     log(f"wrote {out} and {out.with_suffix('.png')}")
     return 0
+
+
+def _trainable(which: str):
+    """`finetune`'s trainable mask: the weights and biases of ANN1, ANN2 or both."""
+
+    def mask(ctl):
+        full = default_trainable(ctl)
+        if which == "both":
+            return full
+        off = "ann2" if which == "ann1" else "ann1"
+        net = getattr(full, off)
+        return dataclasses.replace(
+            full, **{off: type(net)(layers=[(False, False) for _ in net.layers], offset=False, scale=False)}
+        )
+
+    return mask
 
 
 def _plot(history, before, after, path) -> None:
