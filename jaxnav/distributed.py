@@ -79,10 +79,10 @@ def set_cpu_devices(n: int | None = None) -> None:
 
     One XLA CPU device runs each fused loop on all cores with a barrier after
     every loop; with one device per core, `jaxnav.integrate.simulate` gives each
-    device its own share of the batch, which ran the teacher rollout 1.5-1.8x
-    faster on the 2-core CPU of these machines (the `teacher_rollout_one_device`
-    row of `jaxnav benchmark`). Results equal the one-device run's statuses (the
-    chunking differs, so floats may differ in the last bit). Does nothing if
+    device its own share of the batch instead (compare the `teacher_rollout` and
+    `teacher_rollout_one_device` rows of `jaxnav benchmark`). Results equal the
+    one-device run's statuses (the chunking differs, so floats may differ in the
+    last bit). Does nothing if
     JAX_NUM_CPU_DEVICES or an XLA device-count flag is already set, or once the
     backend has started.
     """
