@@ -283,6 +283,7 @@ def test_finetune_writes_its_files(tiny_net, tmp_path, capsys):
     assert _summary_fields(tmp_path / "e" / "summary.json")["n"] == after["n"]
 
 
+@pytest.mark.slow  # end to end; the pool itself is tested in test_finetune.py
 def test_finetune_with_a_pool_of_hard_workspaces(tiny_net, tmp_path, capsys):
     out = tmp_path / "ftp"
     argv = ["finetune", "--params", tiny_net, "--iterations", "2", "--batch", "8", "--steps", "64", "--window", "32"]
