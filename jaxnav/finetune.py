@@ -151,10 +151,10 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         if anchored:
             term = term + fc.w_anchor * (aux.eps - ref_field(z1)[1].eps) ** 2
         term = jnp.where(alive, term, held)
-        failed = alive & (aux.d > rT) & ~(clear > 0)
+        short, safe = aux.d > rT, clear > 0
         if fc.hold_failures:
-            held = jnp.where(failed, cost, held)
-        alive = alive & (aux.d > rT) & (clear > 0)
+            held = jnp.where(alive & short & ~safe, cost, held)  # it failed at this step
+        alive = alive & short & safe
         return (z, k1, alive, d_last, held), term
 
     body = jax.checkpoint(step) if fc.remat else step
