@@ -660,7 +660,7 @@ def _rollout_impl(ws, controller, cfg, robot, remat=False, unroll=1):
 
 # Two jits of the same function: the plain one nests inside users' jit and grad (where
 # compiler options do not apply); the other, for calls on concrete arrays, carries
-# COMPILER_OPTIONS (1.4-1.7x on the teacher rollout, measured).
+# COMPILER_OPTIONS (1.4x on the teacher rollout in an A/B run).
 _rollout_batch = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"))
 _rollout_top = jax.jit(
     partial(_rollout_impl, unroll=UNROLL), static_argnames=("remat",), compiler_options=COMPILER_OPTIONS
