@@ -28,6 +28,8 @@ from jaxnav.errors import JaxnavError
 from jaxnav.nn import Net, net_apply
 from jaxnav.observe import Observation
 
+_HALF_PI = math.pi / 2
+
 ENCODINGS = ("paper", "relative")
 FEATURE_NAMES = {"paper": ("R", "phi", "theta"), "relative": ("R", "sin_delta", "cos_delta")}
 
@@ -63,7 +65,9 @@ class MLPController:
     Attributes:
         ann1: direction network (`Net`), 3 inputs, 1 output.
         ann2: angle network (`Net`), 3 inputs, 1 output.
-        eps_max: largest turn, radians (`<= pi/2` keeps Theorem 1's condition).
+        eps_max: turn scale, radians: `eps = y1 * y2 * eps_max`, clipped to `[-pi/2, pi/2]`
+            (Theorem 1's condition). Imitation sets `pi/2`; since `|y1 y2| < 1`, fine-tuning
+            may raise it a little to let the largest turn reach `pi/2`.
         encoding: "paper" `(R, phi, theta)` or "relative" `(R, sin delta, cos delta)`.
         round_direction: round `y1` to {-1, 0, +1} (an evaluation option; the
             gradient through `y1` is then zero).
@@ -102,7 +106,10 @@ class MLPController:
 
     def __call__(self, obs: Observation) -> jax.Array:
         y1, y2 = self.outputs(obs)
-        return y1 * y2 * self.eps_max
+        # |y1 y2| < 1, so with eps_max <= pi/2 the clip never acts (the result is
+        # bit-identical); it keeps Theorem 1's |eps| <= pi/2 for a fine-tuned
+        # eps_max above pi/2 (`finetune.tune_mask("eps_max")`).
+        return jnp.clip(y1 * y2 * self.eps_max, -_HALF_PI, _HALF_PI)
 
     def replace(self, **changes) -> MLPController:
         return dataclasses.replace(self, **changes)

@@ -61,6 +61,24 @@ def test_eps_is_y1_y2_eps_max_and_rounding():
     assert ctl.widths == (4, 4)
 
 
+def test_turn_is_clipped_to_half_pi_only_beyond_it():
+    obs = _obs()
+    # Within pi/2 the clip never acts: bit-identical to y1 * y2 * eps_max.
+    ctl = _random_controller(3).replace(eps_max=jnp.float32(math.pi / 2))
+    y1, y2 = ctl.outputs(obs)
+    assert float(ctl(obs)) == float(y1 * y2 * ctl.eps_max)
+    sat = MLPController(ann1=_constant_net(-0.99, "tanh"), ann2=_constant_net(0.99, "sigmoid"), eps_max=math.pi / 2)
+    assert float(sat(obs)) == pytest.approx(-0.99 * 0.99 * math.pi / 2, rel=1e-5)
+    # A fine-tuned turn scale above pi/2 still keeps Theorem 1's |eps| <= pi/2 ...
+    big = sat.replace(eps_max=2.0)
+    assert float(big(obs)) == pytest.approx(-math.pi / 2, rel=1e-7)
+    # ... and below the clip the turn keeps its gradient in eps_max.
+    mid = big.replace(eps_max=1.6)
+    assert float(mid(obs)) == pytest.approx(-0.99 * 0.99 * 1.6, rel=1e-5)
+    g = jax.grad(lambda e: mid.replace(eps_max=e)(obs))(1.6)
+    assert float(g) == pytest.approx(-0.99 * 0.99, rel=1e-5)
+
+
 def test_rollout_evaluate_and_arm():
     ws = jaxnav.make_workspaces(
         [[3.0, 5.0], [6.0, 20.0]], [[20.0, 8.0], [22.0, 6.0]], [[[12.0, 7.0]], [[14.0, 13.0]]], [[2.0], [1.5]],
