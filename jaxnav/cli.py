@@ -1131,6 +1131,14 @@ def _add_finetune(subparsers) -> None:
         f"along the trajectory (default {fc.w_anchor:g}: off)",
     )
     g.add_argument(
+        "--tune",
+        choices=("weights", "eps_max", "weights+eps_max", "outputs"),
+        default="weights",
+        help="what to tune: both networks' weights and biases (default), the turn scale eps_max alone "
+        "(the imitation MLP's saturated outputs keep its largest turn below pi/2), both, or the "
+        "output layers of both networks",
+    )
+    g.add_argument(
         "--obstacles",
         type=_int_range,
         default=_WS.n_obstacles,
@@ -1224,7 +1232,7 @@ def side_by_side(before: dict, after: dict, title: str = "") -> str:
 
 
 def _cmd_finetune(args) -> int:
-    from jaxnav.finetune import FinetuneConfig, finetune, hard_workspaces, plot_history
+    from jaxnav.finetune import FinetuneConfig, finetune, hard_workspaces, plot_history, tune_mask
     from jaxnav.netfile import load_mlp, save_mlp
 
     out_dir = _check_out_dir(args.out)
@@ -1291,6 +1299,7 @@ def _cmd_finetune(args) -> int:
         val_every=args.val_every,
         pool=pool,
         pool_fraction=args.pool_fraction,
+        trainable=tune_mask(args.tune),
         progress=progress,
     )
     train_s = time.perf_counter() - t0
@@ -1309,6 +1318,7 @@ def _cmd_finetune(args) -> int:
         seed=args.seed,
         keys="training from split(key(seed))[0] folded with the iteration, held-out from split(key(seed))[1]",
         eval_n=args.eval_n,
+        tune=args.tune,
         pool=dict(
             n=args.pool_n,
             kept=0 if pool is None else pool.batch_size,
@@ -1317,6 +1327,7 @@ def _cmd_finetune(args) -> int:
         ),
         eval_steps_auto=args.eval_steps is None,
         train_s=round(train_s, 3),
+        eps_max=dict(before=float(ctl.eps_max), after=float(tuned.eps_max)),
     )
     _make_out_dir(out_dir)
     info = dict(

@@ -6,7 +6,10 @@ hard statuses replaced by smooth terms so that gradients carry information:
 - progress: the final distance to the target, `d(T) / d0`;
 - time: the mean of `d(t) / d0` over the episode (reaching sooner lowers it);
 - clearance: a softplus barrier `s * softplus((margin - c) / s)` on the clearance
-  `c` to the nearest obstacle and to the walls, averaged over the episode;
+  `c` to the nearest obstacle and to the walls, averaged over the episode
+  (`barrier="mean"`) or taken once at the episode's smallest clearance
+  (`barrier="min"`: only the closest approach counts, so a long benign pass
+  along an obstacle weighs no more than a brief near-collision);
 - anchor (optional): the squared difference between the tuned controller's turn
   angle and a reference controller's at the same state, averaged over the
   episode. With the starting controller as the reference it keeps the behaviour
@@ -64,6 +67,8 @@ class FinetuneConfig:
         w_anchor: weight of the anchor term (`(eps - eps_ref)^2`, radians^2); 0 turns it off.
         margin: clearance below which the barrier acts, length.
         softness: the barrier's softplus width, length.
+        barrier: "mean" (the barrier averaged over the steps) or "min" (the barrier of
+            the smallest clearance of the episode, up to its end or failure).
         remat: rematerialise each step in the backward pass.
         hold_failures: a collided or departed episode keeps its last step's cost until
             the horizon (see the module docstring); False: it stops contributing.
@@ -81,6 +86,7 @@ class FinetuneConfig:
     w_anchor: float = 0.0
     margin: float = 0.5
     softness: float = 0.1
+    barrier: str = "mean"
     remat: bool = True
     hold_failures: bool = True
 
@@ -91,8 +97,11 @@ class FinetuneConfig:
         for name in ("lr", "clip_norm", "softness"):
             if not float(getattr(self, name)) > 0:
                 raise JaxnavError(f"{name}: must be positive, got {getattr(self, name)}")
-        if not float(self.w_anchor) >= 0:
-            raise JaxnavError(f"w_anchor: must be >= 0, got {self.w_anchor}")
+        for name in ("w_progress", "w_time", "w_clearance", "w_anchor"):
+            if not float(getattr(self, name)) >= 0:
+                raise JaxnavError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if self.barrier not in ("mean", "min"):
+            raise JaxnavError(f"barrier: 'mean' or 'min', got {self.barrier!r}")
 
 
 def _barrier(c, margin, softness):
@@ -113,7 +122,8 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
 
     Returns:
         A scalar: `w_progress * d(T)/d0 + w_time * mean d/d0 + w_clearance * mean barrier
-        (+ w_anchor * mean (eps - eps_ref)^2)`.
+        (+ w_anchor * mean (eps - eps_ref)^2)`; with `fc.barrier == "min"` the barrier
+        term is `w_clearance * barrier(min_t c)` instead of the mean.
     """
     robot = PointMass() if robot is None else robot
     dyn = episode_dynamics(ws1, controller, cfg, robot)
@@ -127,8 +137,10 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
     rt = scene.robot_radius
     (w, h) = scene.size[0], scene.size[1]
 
+    by_min = fc.barrier == "min"
+
     def step(carry, i):
-        z, k1, alive, d_last, held = carry
+        z, k1, alive, d_last, held, cmin = carry
         # Truncated backpropagation: each window starts from a constant state. The
         # carried k1 = f(z; params) is recomputed there from the cut state, keeping
         # its dependence on the parameters. `i` is not batched, so under vmap this
@@ -146,7 +158,8 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         z = jax.tree.map(lambda a, b: jnp.where(alive, a, b), z1, z)
         k1 = jax.tree.map(lambda a, b: jnp.where(alive, a, b), k1n, k1)
         d_last = jnp.where(alive, ratio, d_last)
-        cost = fc.w_time * ratio + fc.w_clearance * barrier
+        cmin = jnp.where(alive, jnp.minimum(cmin, clear), cmin)
+        cost = fc.w_time * ratio + (0.0 if by_min else fc.w_clearance * barrier)
         term = cost
         if anchored:
             term = term + fc.w_anchor * (aux.eps - ref_field(z1)[1].eps) ** 2
@@ -155,13 +168,16 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         if fc.hold_failures:
             held = jnp.where(alive & short & ~safe, cost, held)  # it failed at this step
         alive = alive & short & safe
-        return (z, k1, alive, d_last, held), term
+        return (z, k1, alive, d_last, held, cmin), term
 
     body = jax.checkpoint(step) if fc.remat else step
     k10, _ = dyn.field(dyn.z0)  # recomputed at i = 0; gives the carry its type
-    init = (dyn.z0, k10, jnp.ones((), bool), jnp.ones((), dtype), jnp.zeros((), dtype))
-    (_, _, _, d_last, _), terms = jax.lax.scan(body, init, jnp.arange(fc.steps))
-    return fc.w_progress * d_last + jnp.sum(terms) / fc.steps
+    init = (dyn.z0, k10, jnp.ones((), bool), jnp.ones((), dtype), jnp.zeros((), dtype), jnp.asarray(jnp.inf, dtype))
+    (_, _, _, d_last, _, cmin), terms = jax.lax.scan(body, init, jnp.arange(fc.steps))
+    loss = fc.w_progress * d_last + jnp.sum(terms) / fc.steps
+    if by_min:
+        loss = loss + fc.w_clearance * _barrier(cmin, fc.margin, fc.softness)
+    return loss
 
 
 def batch_loss(controller, ws: tuple, cfg: SimConfig, fc: FinetuneConfig, robot=None, reference=None) -> jax.Array:
@@ -206,7 +222,8 @@ def finetune(
         robot: None (point mass) or `RPArm`.
         trainable: `controller -> pytree of bools` marking the leaves to tune; by
             default the network weights and biases of an `MLPController` (input
-            scalings and `eps_max` stay fixed), else every float leaf.
+            scalings and `eps_max` stay fixed), else every float leaf. `tune_mask`
+            builds the usual ones by name.
         val: optional list of `(Workspace, SimConfig)` pairs for model selection (see above).
         val_every: iterations between validation evaluations.
         pool: optional `Workspace` of chosen training cases (for example those where the
@@ -221,7 +238,8 @@ def finetune(
 
     Returns:
         `(tuned_controller, history)`, history a dict of lists `loss`, `grad_norm`,
-        `seconds`; with `val` also `val_iteration`, `val_success` and `val_collision`
+        `seconds` (and `eps_max` after each iteration, for controllers that have one);
+        with `val` also `val_iteration`, `val_success` and `val_collision`
         (per validation, a list over the sets), and `best_iteration` (0: the start).
     """
     cfg = cfg or SimConfig()
@@ -248,6 +266,9 @@ def finetune(
         return optax.apply_updates(ctl, updates), state, loss, gnorm
 
     history = {"loss": [], "grad_norm": [], "seconds": []}
+    scaled = hasattr(controller, "eps_max")
+    if scaled:
+        history["eps_max"] = []
     arm = robot if hasattr(robot, "r1") else None
     best = None
     if val is not None:
@@ -284,6 +305,8 @@ def finetune(
         history["loss"].append(loss)
         history["grad_norm"].append(gnorm)
         history["seconds"].append(time.perf_counter() - t0)
+        if scaled:
+            history["eps_max"].append(float(controller.eps_max))
         if progress and (it % max(1, fc.iterations // 20) == 0 or it == fc.iterations - 1):
             print(
                 f"finetune: iteration {it + 1}/{fc.iterations}, loss {loss:.4f}, |grad| {gnorm:.3g}, "
@@ -362,6 +385,52 @@ def _better(res, best, start) -> bool:
     if any(s_ < s0 for s_, s0 in zip(succ, start[0])):
         return False
     return (sum(coll), -sum(succ)) < (sum(best[1]), -sum(best[0]))
+
+
+TUNE_CHOICES = ("weights", "eps_max", "weights+eps_max", "outputs")
+
+
+def tune_mask(which: str = "weights"):
+    """A `trainable` for `finetune`, by name, for an `MLPController`.
+
+    Args:
+        which: "weights" (both networks' weights and biases, `default_trainable`),
+            "eps_max" (the turn scale alone), "weights+eps_max", or "outputs" (the
+            output layer `(w, b)` of both networks).
+
+    Returns:
+        `controller -> pytree of bools`.
+
+    Why `eps_max`: `y1 = tanh(.)` and `y2 = sigmoid(.)` stay below 1, so the
+    imitation MLP turns less than the teacher, whose turn is `pi/2` with an
+    obstacle straight ahead (the study MLP's largest turn of an episode is
+    typically 0.89 * pi/2, at most 0.96 * pi/2 over 100,000 held-out episodes);
+    too shallow a turn is what lets it graze an obstacle ahead. Saturated units
+    pass little gradient, while `eps_max` scales every turn at once. A tuned
+    `eps_max` may exceed `pi/2`; `MLPController` clips the turn to `pi/2`
+    (Theorem 1's condition), and `Episodes.max_abs_eps` shows whether it acted.
+    """
+    if which not in TUNE_CHOICES:
+        raise JaxnavError(f"tune: one of {', '.join(TUNE_CHOICES)}, got {which!r}")
+
+    def mask(controller):
+        full = default_trainable(controller)
+        if not hasattr(controller, "ann1") and which != "weights":
+            raise JaxnavError(f"tune={which!r} needs an MLPController")
+        if which == "weights":
+            return full
+        if which == "weights+eps_max":
+            return dataclasses.replace(full, eps_max=True)
+        if which == "eps_max":
+            return dataclasses.replace(jax.tree.map(lambda _: False, full), eps_max=True)
+
+        def last_only(net):
+            n = len(net.layers)
+            return type(net)(layers=[(i == n - 1, i == n - 1) for i in range(n)], offset=False, scale=False)
+
+        return dataclasses.replace(full, ann1=last_only(full.ann1), ann2=last_only(full.ann2))
+
+    return mask
 
 
 def default_trainable(controller):

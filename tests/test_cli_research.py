@@ -269,6 +269,8 @@ def test_finetune_writes_its_files(tiny_net, tmp_path, capsys):
     assert record["before"]["n"] == record["after"]["n"] == 16
     assert record["settings"]["eval_sim"]["steps"] == 64 and record["settings"]["finetune"]["iterations"] == 2
     assert record["settings"]["finetune"]["batch"] == 16 and record["settings"]["seed"] == 1
+    assert record["settings"]["tune"] == "weights"
+    assert record["settings"]["eps_max"]["before"] == record["settings"]["eps_max"]["after"]  # not tuned
     lines = stdout.splitlines()
     assert lines[1].split() == ["before", "after"] and lines[2].startswith("success rate")
     # The tuned weights moved, and the tuned file evaluates like any network file.
@@ -358,6 +360,7 @@ BAD = {
     "finetune zero iterations": ([*FT, "--iterations", "0", "--out", "x"], "--iterations"),
     "finetune negative lr": ([*FT, "--lr", "-1", "--out", "x"], "--lr"),
     "finetune bad obstacles": ([*FT, "--obstacles", "5:2", "--out", "x"], "MIN:MAX"),
+    "finetune unknown tune": ([*FT, "--tune", "everything", "--out", "x"], "--tune"),
     "finetune missing params": (["finetune", "--params", "missing.npz", "--out", "x"], "no such file"),
     "finetune not a network": ([*FT, "--out", "x"], "not a readable"),
     "finetune needs params": (["finetune", "--out", "x"], "--params"),

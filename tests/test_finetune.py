@@ -1,5 +1,7 @@
 """Fine-tuning through rollouts: gradients against finite differences, masking, truncation."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -186,3 +188,45 @@ def test_a_failed_episode_keeps_paying_its_last_cost():
     assert list(np.asarray(out.status)) == [jaxnav.Status.COLLIDED] * 2
     # Without holding, colliding early would save the time cost of the remaining steps.
     assert float(ft.batch_loss(ctl, ws, cfg, held)) > float(ft.batch_loss(ctl, ws, cfg, dropped)) + 0.1
+
+
+def test_min_barrier_is_the_barrier_of_the_closest_approach():
+    # Straight along y = 12 past an obstacle whose inflated edge is 0.05 away at x = 15
+    # (centre 14.55, radius 2, robot 0.5); the walls are further than 2 everywhere.
+    ws = jaxnav.make_workspaces([[3.0, 12.0]], [[27.0, 12.0]], [[[15.0, 14.55]]], [[2.0]])
+    cfg = jaxnav.SimConfig(dt=0.05, steps=600, save_every=0, robot_radius=0.5)
+    ctl = jaxnav.StraightController()
+    fc = ft.FinetuneConfig(steps=600, window=100, w_progress=0.0, w_time=0.0, w_clearance=1.0)
+    by_min = dataclasses.replace(fc, barrier="min", margin=0.3, softness=0.05)
+    loss = float(ft.batch_loss(ctl, tuple(ws), cfg, by_min))
+    c_min = 0.3 - 0.05 * np.log(np.expm1(loss / 0.05))
+    # Sampled every <= 3 * 0.05 of path, the closest sample is within 0.0011 of the true 0.05.
+    assert 0.05 - 1e-4 <= c_min <= 0.0512
+    # The mean barrier over the whole pass is much smaller: most steps are far away.
+    mean = float(ft.batch_loss(ctl, tuple(ws), cfg, dataclasses.replace(by_min, barrier="mean")))
+    assert mean < 0.25 * loss
+    with pytest.raises(jaxnav.JaxnavError, match="barrier"):
+        dataclasses.replace(fc, barrier="max").check()
+    with pytest.raises(jaxnav.JaxnavError, match="w_time"):
+        dataclasses.replace(fc, w_time=-1.0).check()
+
+
+def test_tune_masks_move_only_what_they_name():
+    ctl = jaxnav.strong_leaves(_mlp(3))
+    fc = ft.FinetuneConfig(iterations=3, batch=8, steps=40, window=20, lr=1e-2, margin=3.0)
+    only_scale, hist = ft.finetune(ctl, jax.random.key(4), fc=fc, trainable=ft.tune_mask("eps_max"), progress=False)
+    assert float(only_scale.eps_max) != float(ctl.eps_max)
+    assert hist["eps_max"][-1] == float(only_scale.eps_max) and len(hist["eps_max"]) == 3
+    for a, b in zip(jax.tree.leaves((only_scale.ann1, only_scale.ann2)), jax.tree.leaves((ctl.ann1, ctl.ann2))):
+        np.testing.assert_array_equal(a, b)
+    # The other masks, leaf by leaf (finetune applies any mask the same way).
+    outputs = ft.tune_mask("outputs")(ctl)
+    assert outputs.ann1.layers == [(False, False), (True, True)] == outputs.ann2.layers
+    assert outputs.eps_max is False and outputs.ann1.scale is False
+    both = ft.tune_mask("weights+eps_max")(ctl)
+    assert both.eps_max is True and both.ann2.layers == [(True, True), (True, True)] and both.ann2.offset is False
+    assert ft.tune_mask("weights")(ctl) == ft.default_trainable(ctl)
+    with pytest.raises(jaxnav.JaxnavError, match="tune"):
+        ft.tune_mask("everything")
+    with pytest.raises(jaxnav.JaxnavError, match="MLPController"):
+        ft.tune_mask("eps_max")(jaxnav.TeacherController())
