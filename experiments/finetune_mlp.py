@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
 
 import jax
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -37,7 +39,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import jaxnav  # noqa: E402
 from jaxnav import data  # noqa: E402
 from jaxnav.distributed import set_cpu_devices  # noqa: E402
-from jaxnav.finetune import FinetuneConfig, default_trainable, finetune, hard_workspaces  # noqa: E402
+from jaxnav.finetune import TUNE_CHOICES, FinetuneConfig, finetune, hard_workspaces, tune_mask  # noqa: E402
 from jaxnav.io import write_json  # noqa: E402
 from jaxnav.netfile import load_mlp, save_mlp  # noqa: E402
 
@@ -51,11 +53,45 @@ KEYS = (
     "time_ratio_median",
     "path_length_ratio_median",
     "min_clearance_median",
+    "max_turn_over_half_pi",
 )
 
 
 def log(msg: str) -> None:
     print(f"[finetune_mlp {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _paired(before, after) -> dict:
+    """How the same held-out episodes changed status: the nonzero `from->to` counts and
+    an exact two-sided sign test (McNemar) on success and on collision."""
+    s0, s1 = np.asarray(before.episodes.status), np.asarray(after.episodes.status)
+    names = {int(s): s.name.lower() for s in jaxnav.Status}
+    moves = {}
+    for a in np.unique(np.concatenate([s0, s1])):
+        for b in np.unique(s1[s0 == a]):
+            n = int(np.sum((s0 == a) & (s1 == b)))
+            if a != b and n:
+                moves[f"{names[int(a)]}->{names[int(b)]}"] = n
+
+    def sign_test(flag):
+        gained, lost = int(np.sum(~flag(s0) & flag(s1))), int(np.sum(flag(s0) & ~flag(s1)))
+        m = gained + lost
+        tail = sum(math.comb(m, i) for i in range(min(gained, lost) + 1)) / 2.0**m if m else 1.0
+        return dict(gained=gained, lost=lost, p_two_sided=min(1.0, 2 * tail))
+
+    reached, collided = int(jaxnav.Status.REACHED), int(jaxnav.Status.COLLIDED)
+    return dict(
+        changed=int(np.sum(s0 != s1)),
+        moves=moves,
+        success=sign_test(lambda s: s == reached),
+        collision=sign_test(lambda s: s == collided),
+    )
+
+
+def _summary(res) -> dict:
+    """The summary fields, with the largest turn of any step of any episode over pi/2
+    (Theorem 1 needs it <= 1; a tuned eps_max above pi/2 makes it worth checking)."""
+    return dict(res.to_dict(), max_turn_over_half_pi=float(np.max(res.episodes.max_abs_eps)) / (math.pi / 2))
 
 
 def held_out(key, n: int, n_obstacles: int, cfg: jaxnav.SimConfig):
@@ -76,6 +112,10 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--w-clearance", type=float, default=FinetuneConfig.w_clearance)
     p.add_argument("--margin", type=float, default=FinetuneConfig.margin)
+    p.add_argument("--softness", type=float, default=FinetuneConfig.softness)
+    p.add_argument("--w-time", type=float, default=FinetuneConfig.w_time)
+    p.add_argument("--w-progress", type=float, default=FinetuneConfig.w_progress)
+    p.add_argument("--barrier", choices=("mean", "min"), default=FinetuneConfig.barrier)
     p.add_argument("--w-anchor", type=float, default=FinetuneConfig.w_anchor)
     p.add_argument(
         "--anchor-to",
@@ -92,10 +132,11 @@ def main(argv=None) -> int:
     )
     p.add_argument("--pool-clearance", type=float, default=0.1)
     p.add_argument(
-        "--train",
-        choices=("both", "ann1", "ann2"),
-        default="both",
-        help="which network's weights to tune (the other stays as trained)",
+        "--tune",
+        choices=TUNE_CHOICES,
+        default="weights",
+        help="what to tune (jaxnav.finetune.tune_mask): both networks' weights, the turn scale eps_max, "
+        "both, or the output layers of both networks",
     )
     p.add_argument("--pool-fraction", type=float, default=0.5, help="share of each batch from the pool")
     p.add_argument("--val-n", type=int, default=4096, help="validation workspaces for model selection (0: none)")
@@ -137,9 +178,10 @@ def main(argv=None) -> int:
     ctl = jaxnav.strong_leaves(ctl)
 
     sets = {k: held_out(kk, a.eval_n, k, cfg) for k, kk in ((8, k_eval8), (16, k_eval16))}
-    before = {}
+    before, runs, paired = {}, {}, {}
     for k, (ws, ecfg) in sets.items():
-        before[k] = jaxnav.evaluate(ws, ctl, ecfg).to_dict()
+        runs[k] = jaxnav.evaluate(ws, ctl, ecfg)
+        before[k] = _summary(runs[k])
         log(
             f"before, {k} obstacles: success {before[k]['success_rate']:.4f}, "
             f"collision {before[k]['collision_rate']:.4f}"
@@ -153,6 +195,10 @@ def main(argv=None) -> int:
         lr=a.lr,
         w_clearance=a.w_clearance,
         margin=a.margin,
+        softness=a.softness,
+        w_time=a.w_time,
+        w_progress=a.w_progress,
+        barrier=a.barrier,
         w_anchor=a.w_anchor,
     )
     train_ws = jaxnav.WorkspaceConfig(n_obstacles=(8, 16))
@@ -186,20 +232,22 @@ def main(argv=None) -> int:
         val_every=a.val_every,
         pool=pool,
         pool_fraction=a.pool_fraction,
-        trainable=_trainable(a.train),
+        trainable=tune_mask(a.tune),
         reference=jaxnav.TeacherController() if a.anchor_to == "teacher" else None,
     )
     tune_s = time.perf_counter() - t_tune
 
     after = {}
     for k, (ws, ecfg) in sets.items():
-        after[k] = jaxnav.evaluate(ws, tuned, ecfg).to_dict()
+        res = jaxnav.evaluate(ws, tuned, ecfg)
+        after[k], paired[k] = _summary(res), _paired(runs[k], res)
         log(f"after, {k} obstacles: success {after[k]['success_rate']:.4f}, collision {after[k]['collision_rate']:.4f}")
 
     rows = {
         str(k): {
             "before": {f: before[k][f] for f in KEYS},
             "after": {f: after[k][f] for f in KEYS},
+            "paired": paired[k],
             "steps": sets[k][1].steps,
         }
         for k in sets
@@ -219,7 +267,7 @@ def main(argv=None) -> int:
             "val_every": a.val_every,
             "val_split": a.val_split,
             "pool": pool_info,
-            "trained": a.train,
+            "tune": a.tune,
             "anchor_to": a.anchor_to,
             "tune_seconds": round(tune_s, 1),
             "total_seconds": round(time.perf_counter() - t0, 1),
@@ -240,27 +288,18 @@ def main(argv=None) -> int:
     return 0
 
 
-def _trainable(which: str):
-    """`finetune`'s trainable mask: the weights and biases of ANN1, ANN2 or both."""
-
-    def mask(ctl):
-        full = default_trainable(ctl)
-        if which == "both":
-            return full
-        off = "ann2" if which == "ann1" else "ann1"
-        net = getattr(full, off)
-        return dataclasses.replace(
-            full, **{off: type(net)(layers=[(False, False) for _ in net.layers], offset=False, scale=False)}
-        )
-
-    return mask
-
-
 def _plot(history, before, after, path) -> None:
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4))
+    scale = np.asarray(history.get("eps_max", [0.0])) / (math.pi / 2)
+    moved = scale.size > 1 and np.ptp(scale) > 0
+    fig, axes = plt.subplots(1, 3 if moved else 2, figsize=(16 if moved else 11, 4))
+    ax0, ax1 = axes[0], axes[-1]
     ax0.plot(range(1, len(history["loss"]) + 1), history["loss"])
     ax0.set(xlabel="iteration", ylabel="loss", title="fine-tuning loss")
     ax0.grid(alpha=0.3)
+    if moved:
+        axes[1].plot(range(1, scale.size + 1), scale)
+        axes[1].set(xlabel="iteration", ylabel="eps_max / (pi/2)", title="turn scale")
+        axes[1].grid(alpha=0.3)
     if history.get("val_iteration"):
         axv = ax0.twinx()
         coll = [100 * sum(c) / len(c) for c in history["val_collision"]]
