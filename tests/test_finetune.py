@@ -120,23 +120,20 @@ def test_validation_selects_an_iterate_and_never_worse_than_the_start():
 def test_anchor_term_is_zero_at_the_start_and_grows_with_the_change():
     ws = tuple(_ws())
     cfg = jaxnav.SimConfig(dt=0.1, steps=60, save_every=0)
-    plain = ft.FinetuneConfig(steps=60, window=30)
-    anchored = ft.FinetuneConfig(steps=60, window=30, w_anchor=5.0)
+    # The anchor term alone (every other weight 0), one compilation for both points.
+    only = ft.FinetuneConfig(steps=60, window=30, w_progress=0.0, w_time=0.0, w_clearance=0.0, w_anchor=5.0)
     start = _mlp(0)
     moved = jax.tree.map(lambda x: x * 1.3, start)
-    loss = jax.jit(
-        lambda c, fc_w, ref: ft.batch_loss(c, ws, cfg, plain if fc_w == 0 else anchored, None, ref), static_argnums=1
-    )
+    anchor = jax.jit(jax.value_and_grad(lambda c, ref: ft.batch_loss(c, ws, cfg, only, None, ref)))
     # At the reference itself the anchor adds nothing, and its gradient vanishes there.
-    np.testing.assert_allclose(float(loss(start, 1, start)), float(loss(start, 0, start)), rtol=1e-6)
-    g_plain = jax.grad(lambda c: ft.batch_loss(c, ws, cfg, plain))(start)
-    g_anch = jax.grad(lambda c: ft.batch_loss(c, ws, cfg, anchored, None, start))(start)
-    for a, b in zip(jax.tree.leaves(g_plain), jax.tree.leaves(g_anch)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-7)
-    # Away from it the anchor costs something.
-    assert float(loss(moved, 1, start)) > float(loss(moved, 0, start)) + 1e-4
+    value, grad = anchor(start, start)  # zero up to float32 round-off between two fused evaluations
+    assert float(value) < 1e-12
+    assert max(float(np.abs(np.asarray(g)).max()) for g in jax.tree.leaves(grad)) < 1e-6
+    # Away from it the anchor costs something and pulls back.
+    value, grad = anchor(moved, start)
+    assert float(value) > 1e-4 and max(float(np.abs(np.asarray(g)).max()) for g in jax.tree.leaves(grad)) > 0
     with pytest.raises(jaxnav.JaxnavError, match="reference"):
-        ft.batch_loss(start, ws, cfg, anchored)
+        ft.batch_loss(start, ws, cfg, only)
 
 
 def test_pool_batches_visit_every_pool_row_once_per_pass():
@@ -171,8 +168,6 @@ def test_finetune_with_a_pool_mixes_it_into_every_batch():
     pool = jaxnav.sample_workspaces(jax.random.key(9), 5, jaxnav.WorkspaceConfig())
     tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, pool=pool, pool_fraction=0.5, progress=False)
     assert len(hist["loss"]) == 3 and all(np.isfinite(hist["loss"]))
-    only_pool, _ = ft.finetune(ctl, jax.random.key(1), fc=fc, pool=pool, pool_fraction=1.0, progress=False)
-    assert jax.tree.structure(only_pool) == jax.tree.structure(ctl)
     with pytest.raises(jaxnav.JaxnavError, match="pool_fraction"):
         ft.finetune(ctl, jax.random.key(0), fc=fc, pool=pool, pool_fraction=1.5, progress=False)
 
@@ -230,3 +225,12 @@ def test_tune_masks_move_only_what_they_name():
         ft.tune_mask("everything")
     with pytest.raises(jaxnav.JaxnavError, match="MLPController"):
         ft.tune_mask("eps_max")(jaxnav.TeacherController())
+
+
+@pytest.mark.slow  # a second compilation of the update; the mixed batch above is the usual path
+def test_finetune_with_batches_from_the_pool_only():
+    fc = ft.FinetuneConfig(iterations=2, batch=8, steps=40, window=20)
+    pool = jaxnav.sample_workspaces(jax.random.key(9), 5, jaxnav.WorkspaceConfig())
+    ctl = _mlp(2)
+    only_pool, hist = ft.finetune(ctl, jax.random.key(1), fc=fc, pool=pool, pool_fraction=1.0, progress=False)
+    assert jax.tree.structure(only_pool) == jax.tree.structure(ctl) and all(np.isfinite(hist["loss"]))
