@@ -485,7 +485,7 @@ PRESETS = {
         step_counts=(100, 400),
         grad_batch=1024,
         grad_steps=1000,
-        grad_repeats=1,
+        grad_repeats=5,  # about 1.3 s each; one repeat varied 2x-5x between runs
         ablations=False,
     ),
     "full": dict(
