@@ -485,7 +485,7 @@ PRESETS = {
         step_counts=(100, 400),
         grad_batch=1024,
         grad_steps=1000,
-        grad_repeats=5,  # about 1.3 s each; one repeat varied 2x-5x between runs
+        grad_repeats=5,  # about 1.3 s each; single repeats of the remat ratio ranged 2.1x-6.1x between runs
         ablations=False,
     ),
     "full": dict(

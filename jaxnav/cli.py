@@ -46,6 +46,7 @@ from jaxnav.config import SimConfig, horizon_steps, obstacle_free_time
 from jaxnav.controllers import APFController, TeacherController, strong_leaves
 from jaxnav.errors import JaxnavError
 from jaxnav.evaluate import evaluate
+from jaxnav.finetune import TUNE_CHOICES
 from jaxnav.integrate import rollout
 from jaxnav.robots import PointMass, RPArm
 from jaxnav.workspace import WorkspaceConfig, sample_shares, sample_workspaces
@@ -1132,7 +1133,7 @@ def _add_finetune(subparsers) -> None:
     )
     g.add_argument(
         "--tune",
-        choices=("weights", "eps_max", "weights+eps_max", "outputs"),
+        choices=TUNE_CHOICES,
         default="weights",
         help="what to tune: both networks' weights and biases (default), the turn scale eps_max alone "
         "(the imitation MLP's saturated outputs keep its largest turn below pi/2), both, or the "

@@ -153,13 +153,15 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         px, py = aux.pos[0], aux.pos[1]
         wall = jnp.minimum(jnp.minimum(px - rt, py - rt), jnp.minimum(w - px - rt, h - py - rt))
         clear = jnp.minimum(aux.R, wall)
-        barrier = _barrier(clear, fc.margin, fc.softness)
         ratio = aux.d * scene.inv_d0
         z = jax.tree.map(lambda a, b: jnp.where(alive, a, b), z1, z)
         k1 = jax.tree.map(lambda a, b: jnp.where(alive, a, b), k1n, k1)
         d_last = jnp.where(alive, ratio, d_last)
-        cmin = jnp.where(alive, jnp.minimum(cmin, clear), cmin)
-        cost = fc.w_time * ratio + (0.0 if by_min else fc.w_clearance * barrier)
+        if by_min:  # the barrier is paid once, on the smallest clearance (after the scan)
+            cmin = jnp.where(alive, jnp.minimum(cmin, clear), cmin)
+            cost = fc.w_time * ratio
+        else:
+            cost = fc.w_time * ratio + fc.w_clearance * _barrier(clear, fc.margin, fc.softness)
         term = cost
         if anchored:
             term = term + fc.w_anchor * (aux.eps - ref_field(z1)[1].eps) ** 2

@@ -19,16 +19,14 @@ controller applies to raw features.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
 
+from jaxnav.controllers import HALF_PI
 from jaxnav.errors import JaxnavError
 from jaxnav.nn import Net, net_apply
 from jaxnav.observe import Observation
-
-_HALF_PI = math.pi / 2
 
 ENCODINGS = ("paper", "relative")
 FEATURE_NAMES = {"paper": ("R", "phi", "theta"), "relative": ("R", "sin_delta", "cos_delta")}
@@ -77,7 +75,7 @@ class MLPController:
 
     ann1: Net
     ann2: Net
-    eps_max: float = math.pi / 2
+    eps_max: float = HALF_PI
     encoding: str = _static("paper")
     round_direction: bool = _static(False)
     act1: tuple[str, str] = _static(("tanh", "tanh"))
@@ -109,7 +107,7 @@ class MLPController:
         # |y1 y2| < 1, so with eps_max <= pi/2 the clip never acts (the result is
         # bit-identical); it keeps Theorem 1's |eps| <= pi/2 for a fine-tuned
         # eps_max above pi/2 (`finetune.tune_mask("eps_max")`).
-        return jnp.clip(y1 * y2 * self.eps_max, -_HALF_PI, _HALF_PI)
+        return jnp.clip(y1 * y2 * self.eps_max, -HALF_PI, HALF_PI)
 
     def replace(self, **changes) -> MLPController:
         return dataclasses.replace(self, **changes)
