@@ -406,8 +406,8 @@ def tune_mask(which: str = "weights"):
     Why `eps_max`: `y1 = tanh(.)` and `y2 = sigmoid(.)` stay below 1, so the
     imitation MLP turns less than the teacher, whose turn is `pi/2` with an
     obstacle straight ahead (the study MLP's largest turn of an episode is
-    typically 0.89 * pi/2, at most 0.96 * pi/2 over 100,000 held-out episodes);
-    too shallow a turn is what lets it graze an obstacle ahead. Saturated units
+    typically 0.89 * pi/2, at most 0.96 * pi/2 over 100,000 held-out episodes),
+    and scaling every turn up lowers its collisions (README). Saturated units
     pass little gradient, while `eps_max` scales every turn at once. A tuned
     `eps_max` may exceed `pi/2`; `MLPController` clips the turn to `pi/2`
     (Theorem 1's condition), and `Episodes.max_abs_eps` shows whether it acted.
