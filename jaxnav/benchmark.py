@@ -306,6 +306,9 @@ def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
         ctl = _mlp_controller(enc)
         if ctl is not None:
             variants.append((f"mlp10_{enc}_rollout", lambda ctl=ctl: _rollout_fn(ws, ctl, cfg)))
+    if ctl is not None:  # the plain network formulas (`fast=False`): what the MLP fast path brings
+        plain = ctl.replace(fast=False)
+        variants.append(("mlp10_relative_plain_rollout", lambda: _rollout_fn(ws, plain, cfg)))
     if len(jax.local_devices()) > 1:  # what the batch split over the devices brings
         variants.append(("teacher_rollout_one_device", lambda: _one_device(ws, TeacherController(), cfg)))
     for name, make in variants:
@@ -601,7 +604,7 @@ def _cpu_name() -> str:
 
 def table(res: dict) -> str:
     """A plain-text table of the main results."""
-    rows = [f"{'variant':<26}{'M robot-steps/s':>16}{'ns/step':>9}{'x NumPy (median [min, max])':>32}{'compile s':>11}"]
+    rows = [f"{'variant':<30}{'M robot-steps/s':>16}{'ns/step':>9}{'x NumPy (median [min, max])':>32}{'compile s':>11}"]
     for name, e in res["main"].items():
         if not isinstance(e, dict) or "steps_per_s" not in e:
             continue
@@ -610,7 +613,7 @@ def table(res: dict) -> str:
         comp = e.get("compile", {}).get("compile_s")
         comp = f"{comp:.1f}" if comp is not None else "-"
         rows.append(
-            f"{name:<26}{e['steps_per_s']['median'] / 1e6:>16.2f}{e['ns_per_robot_step']['median']:>9.1f}"
+            f"{name:<30}{e['steps_per_s']['median'] / 1e6:>16.2f}{e['ns_per_robot_step']['median']:>9.1f}"
             f"{ratio:>32}{comp:>11}"
         )
     g = res.get("gradients")

@@ -4,7 +4,10 @@ XLA's CPU `sin`, `cos` and `atan2` are scalar library calls (about 0.45 and 0.11
 G elements/s on the 2-core CPU of DESIGN.md section 6), while multiplies and adds
 vectorise. The functions here replace them by short polynomials made of
 elementwise arithmetic only, so they fuse into the surrounding XLA loop and run
-at the speed of the loop.
+at the speed of the loop. `tanh` vectorises in XLA too, but its float32 rational
+is of degree 13/6 and the MLP controller calls it 88 times per RK4 step: the
+degree 7/6 rational here has fewer operations and fewer constants (the loop's
+register pressure fell with it; `jaxnav.nn.tanh_form`).
 
 Every approximation:
 
@@ -25,6 +28,7 @@ Bounds (float32 inputs, measured against float64 `numpy`):
 | `sincos(x)` | `|x| <= SINCOS_RANGE` | `SINCOS_MAX_ERROR` absolute on sin and cos |
 | `atan2(y, x)` | finite, not both zero, no subnormals | `ATAN2_MAX_ERROR` radians absolute |
 | `rsqrt(x)` | `1e-37 <= x < inf` | `RSQRT_MAX_REL_ERROR` relative |
+| `tanh(x)` | finite | `TANH_MAX_ERROR` absolute; `|tanh(x)| < 1` |
 
 XLA CPU flushes subnormal float32 numbers (below 1.2e-38) to zero, so
 `atan2(1e-45, 0)` is `atan2(0, 0) = 0` there; positions and distances never get
@@ -47,6 +51,7 @@ SINCOS_MAX_ERROR = 1.5e-7
 ATAN2_MAX_ERROR = 4.0e-7
 RSQRT_MAX_REL_ERROR = 2.0e-7
 RSQRT_MIN = 1.0e-37
+TANH_MAX_ERROR = 1.5e-6
 
 # pi/2 split so that q * _PIO2_A and q * _PIO2_B are exact for |q| < 2^15 (cephes sinf).
 _PIO2_A = 1.5703125
@@ -70,6 +75,13 @@ _ATAN = (
     -0.014401142485439777,
     0.0024566699285060167,
 )
+
+# tanh(x) ~ x P(x^2) / Q(x^2) on |x| <= _TANH_CLIP, constant beyond: a degree 7/6 rational,
+# fitted by Lawson-weighted least squares to minimise the largest error on [0, 7] (float64
+# error 9.0e-7; float32 evaluation and the clip add the rest of TANH_MAX_ERROR).
+_TANH_CLIP = 7.0
+_TANH_P = (0.9999957084655762, 0.12302188575267792, 0.0022769940551370382, 3.930037109967088e-06)
+_TANH_Q = (1.0, 0.45634037256240845, 0.021072203293442726, 0.00014235140406526625)
 
 
 def _is_f32(x) -> bool:
@@ -196,6 +208,37 @@ def rsqrt(x):
     return _rsqrt32_jvp(x)
 
 
+def _tanh32(x):
+    xc = jnp.clip(x, -_TANH_CLIP, _TANH_CLIP)
+    z = xc * xc
+    return xc * _horner(z, _TANH_P) / _horner(z, _TANH_Q)
+
+
+@jax.custom_jvp
+def _tanh32_jvp(x):
+    return _tanh32(x)
+
+
+@_tanh32_jvp.defjvp
+def _tanh32_rule(primals, tangents):
+    (x,), (t,) = primals, tangents
+    y = _tanh32_jvp(x)
+    return y, (1.0 - y * y) * t
+
+
+def tanh(x):
+    """`tanh(x)`; a degree 7/6 rational for float32, exact otherwise.
+
+    Error at most `TANH_MAX_ERROR` (absolute) for finite float32 inputs, odd, and
+    `|tanh(x)| < 1` (the approximation's largest value is `1 - 6e-7`). NaN propagates.
+    The derivative is `1 - y^2` of the approximation `y`.
+    """
+    x = jnp.asarray(x)
+    if not _is_f32(x):
+        return jnp.tanh(x)
+    return _tanh32_jvp(x)
+
+
 def max_error_table() -> dict:
     """The documented bounds, for reports (`jaxnav benchmark` prints them)."""
     return {
@@ -204,5 +247,6 @@ def max_error_table() -> dict:
         "atan2_abs_rad": ATAN2_MAX_ERROR,
         "rsqrt_rel": RSQRT_MAX_REL_ERROR,
         "rsqrt_min": RSQRT_MIN,
+        "tanh_abs": TANH_MAX_ERROR,
         "float32_eps": float(np.finfo(np.float32).eps),
     }

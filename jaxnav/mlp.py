@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from jaxnav.controllers import HALF_PI
 from jaxnav.errors import JaxnavError
-from jaxnav.nn import Net, net_apply
+from jaxnav.nn import Net, net_apply, net_apply_fast
 from jaxnav.observe import Observation
 
 ENCODINGS = ("paper", "relative")
@@ -58,7 +58,7 @@ class MLPController:
 
     A pytree: the layers and scalings of both networks and `eps_max` are leaves
     (so a rollout is differentiable in them and they can be vmapped); the
-    encoding, the activations and the rounding switch are static.
+    encoding, the activations and the two switches are static.
 
     Attributes:
         ann1: direction network (`Net`), 3 inputs, 1 output.
@@ -71,6 +71,11 @@ class MLPController:
             gradient through `y1` is then zero).
         act1: (hidden, output) activations of ANN1, default tanh, tanh.
         act2: (hidden, output) activations of ANN2, default sigmoid, sigmoid.
+        fast: float32 forward passes through `jaxnav.nn.net_apply_fast` (sigmoids
+            written through tanh, scaling folded into the first layer,
+            `jaxnav.fastmath.tanh`): 1.3x on an MLP rollout, statuses equal to the
+            float64 plain formulas on >= 99.9 % of episodes (tests/test_fastpath.py).
+            False: `jaxnav.nn.net_apply`, the plain formulas. Float64 is always plain.
     """
 
     ann1: Net
@@ -80,6 +85,7 @@ class MLPController:
     round_direction: bool = _static(False)
     act1: tuple[str, str] = _static(("tanh", "tanh"))
     act2: tuple[str, str] = _static(("sigmoid", "sigmoid"))
+    fast: bool = _static(True)
 
     def features(self, obs: Observation) -> jax.Array:
         """The raw `[3]` input of both networks."""
@@ -88,8 +94,9 @@ class MLPController:
     def outputs(self, obs: Observation) -> tuple[jax.Array, jax.Array]:
         """`(y1, y2)`, the two networks' scalar outputs (y1 rounded if asked)."""
         x = self.features(obs)
-        y1 = net_apply(self.ann1, x, *self.act1)[0]
-        y2 = net_apply(self.ann2, x, *self.act2)[0]
+        apply = net_apply_fast if self.fast else net_apply
+        y1 = apply(self.ann1, x, *self.act1)[0]
+        y2 = apply(self.ann2, x, *self.act2)[0]
         if self.round_direction:
             y1 = jnp.round(y1)
         return y1, y2

@@ -11,6 +11,11 @@ Input scaling is part of a network: a `Net` holds the layers and the affine map
 saved network can be applied to raw features. Hidden units may be switched off
 with a `hidden_mask` (used by training sweeps that pad every width to the
 largest one so that one compilation trains networks of several widths).
+
+`net_apply_fast` is the controller's forward pass inside rollouts: the same
+network rewritten by `tanh_form` (scaling folded into the first layer, sigmoids
+written through tanh) with `jaxnav.fastmath.tanh` for float32; float64 gets
+`net_apply`'s plain formulas.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav import fastmath
 from jaxnav.errors import JaxnavError
 
 Params = list  # list[tuple[jax.Array, jax.Array]]: weights [n_in, n_out], biases [n_out]
@@ -158,6 +164,71 @@ def scale_inputs(net: Net, x):
 def net_apply(net: Net, x, hidden: str = "tanh", output: str = "tanh", hidden_mask=None):
     """Scales the raw input `x: [..., n_in]` with the net's scaling, then applies it."""
     return mlp_apply(net.layers, scale_inputs(net, x), hidden, output, hidden_mask)
+
+
+def tanh_form(net: Net, hidden: str = "tanh", output: str = "tanh"):
+    """The network rewritten with tanh as its only nonlinearity, and no input scaling.
+
+    `sigmoid(z) = (1 + tanh(z / 2)) / 2`: a sigmoid layer becomes a tanh layer with
+    halved weights and bias, and the affine map back to `(0, 1)` moves into the next
+    layer (`w -> w / 2`, `b -> b + sum_i w_i / 2`) or, after the output layer, into
+    `(a, c)`. The input scaling `(x - offset) / scale` moves into the first layer.
+    Equal to `net_apply` in exact arithmetic; in float32 the folded parameters round
+    differently (relative 1e-7 each). Parameter-only work: under `vmap` over
+    episodes it is done once, not per episode.
+
+    Args:
+        net: the network.
+        hidden, output: its activations ("tanh", "sigmoid" or "linear").
+
+    Returns:
+        `(layers, acts, (a, c))`: `[(w, b)]` on raw inputs, each layer's activation
+        ("tanh" or "linear"), and `net_apply(net, x) == a * f(x) + c` with `f` the
+        rewritten network.
+    """
+    names = [hidden] * (len(net.layers) - 1) + [output]
+    for name in names:
+        activation(name)  # clear error for an unknown name
+    (w0, b0), rest = net.layers[0], list(net.layers[1:])
+    layers = [(w0 / net.scale[:, None], b0 - (net.offset / net.scale) @ w0)] + rest
+    out, acts, halved = [], [], False
+    for (w, b), name in zip(layers, names):
+        if halved:  # the previous layer's output is (1 + t) / 2
+            w, b = 0.5 * w, b + 0.5 * jnp.sum(w, axis=0)
+        halved = name == "sigmoid"
+        if halved:
+            w, b = 0.5 * w, 0.5 * b
+        out.append((w, b))
+        acts.append("linear" if name == "linear" else "tanh")
+    return out, acts, ((0.5, 0.5) if halved else (1.0, 0.0))
+
+
+def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh"):
+    """`net_apply` through `tanh_form` and `jaxnav.fastmath.tanh` for float32 inputs.
+
+    Within `fastmath.TANH_MAX_ERROR` of `net_apply` per activation (the test suite
+    bounds the whole network's error); any other dtype gets `net_apply` itself.
+
+    Args:
+        net: the network.
+        x: raw inputs `[..., n_in]`.
+        hidden, output: its activations.
+
+    Returns:
+        `[..., n_out]`.
+    """
+    x = jnp.asarray(x)
+    if x.dtype != jnp.float32:
+        return net_apply(net, x, hidden, output)
+    layers, acts, (a, c) = tanh_form(net, hidden, output)
+    h = x
+    for (w, b), name in zip(layers, acts):
+        h = dense(h, w, b)
+        if name == "tanh":
+            # One call per unit for a single vector: `jaxnav.robots.scalarized` passes a
+            # custom_jvp through whole, and a [m]-vector call would not fuse into the RK stage.
+            h = fastmath.tanh(h) if h.ndim != 1 else jnp.stack([fastmath.tanh(h[i]) for i in range(h.shape[0])])
+    return h if (a, c) == (1.0, 0.0) else a * h + c
 
 
 def fit_scaling(x, kind: str = "standard", ranges=None) -> tuple[np.ndarray, np.ndarray]:

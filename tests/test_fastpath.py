@@ -1,23 +1,33 @@
 """The fast path kept honest: approximation error bounds, and statuses equal to the plain formulas.
 
-`jaxnav.fastmath` replaces `sin`, `cos`, `atan2` and `rsqrt` by polynomials for
-float32 inputs. These tests check each documented bound on dense grids and by
-hypothesis, exactness in float64, the derivatives, the fused observation against
-the textbook formulas, and finally that the float32 fast path ends 10,000
-episodes with the same status as a plain float64 NumPy implementation of the
-same teacher step (`jaxnav.benchmark.numpy_teacher_run`) on at least 99.9 % of them.
+`jaxnav.fastmath` replaces `sin`, `cos`, `atan2`, `rsqrt` and `tanh` by polynomials
+and rationals for float32 inputs. These tests check each documented bound on dense
+grids and by hypothesis, exactness in float64, the derivatives, the fused
+observation against the textbook formulas, the MLP's `tanh_form` against the
+plain network, and finally that the float32 fast path ends 10,000 episodes with
+the same status as the plain float64 formulas on at least 99.9 % of them: for
+the teacher a NumPy implementation of the same step
+(`jaxnav.benchmark.numpy_teacher_run`), for a trained MLP controller the plain
+networks (`fast=False`) in float64.
 """
+
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import jaxnav
 from jaxnav import fastmath
 from jaxnav.benchmark import numpy_teacher_run
+from jaxnav.netfile import load_mlp
+from jaxnav.nn import init_mlp, make_net, net_apply, net_apply_fast, tanh_form
 from jaxnav.observe import observe
+
+TRAINED_MLP = Path(__file__).resolve().parents[1] / "experiments" / "results" / "finetune_mlp.npz"
 
 F32 = st.floats(width=32, allow_nan=False, allow_infinity=False, allow_subnormal=False)  # XLA CPU flushes subnormals
 
@@ -75,6 +85,22 @@ def test_rsqrt_bound_and_edge_cases():
     assert edge[0] == np.inf and edge[1] == 0 and np.isnan(edge[2]) and np.isnan(edge[3])
 
 
+def test_tanh_bound_on_a_dense_grid():
+    big = np.finfo(np.float32).max
+    x = np.concatenate(
+        [
+            np.linspace(-30, 30, 6_000_001, dtype=np.float32),
+            np.linspace(-1e-3, 1e-3, 200_001, dtype=np.float32),
+            np.float32([big, -big, 1e-30, -1e-30, 0.0]),
+        ]
+    )
+    y = np.asarray(jax.jit(fastmath.tanh)(_f32(x)), np.float64)
+    assert np.max(np.abs(y - np.tanh(x.astype(np.float64)))) <= fastmath.TANH_MAX_ERROR
+    assert np.max(np.abs(y)) < 1.0
+    assert np.array_equal(np.asarray(jax.jit(fastmath.tanh)(_f32(-x))), -y.astype(np.float32))  # odd
+    assert np.isnan(float(fastmath.tanh(jnp.float32(np.nan))))
+
+
 @settings(max_examples=300, deadline=None)
 @given(x=F32.filter(lambda v: abs(v) <= fastmath.SINCOS_RANGE), y=F32, z=F32)
 def test_bounds_hold_for_arbitrary_float32(x, y, z):
@@ -85,6 +111,7 @@ def test_bounds_hold_for_arbitrary_float32(x, y, z):
         a = float(fastmath.atan2(_f32(y), _f32(z)))
         e = abs(a - np.arctan2(float(np.float32(y)), float(np.float32(z))))
         assert min(e, 2 * np.pi - e) <= fastmath.ATAN2_MAX_ERROR
+    assert abs(float(fastmath.tanh(_f32(y))) - np.tanh(float(np.float32(y)))) <= fastmath.TANH_MAX_ERROR
 
 
 def test_float64_is_exact_and_derivatives_are_the_exact_formulas():
@@ -95,6 +122,7 @@ def test_float64_is_exact_and_derivatives_are_the_exact_formulas():
         np.testing.assert_array_equal(np.asarray(c), np.asarray(jnp.cos(x)))
         np.testing.assert_array_equal(np.asarray(fastmath.atan2(x, 2.0 - x)), np.asarray(jnp.arctan2(x, 2.0 - x)))
         np.testing.assert_array_equal(np.asarray(fastmath.rsqrt(x * x + 1)), np.asarray(jax.lax.rsqrt(x * x + 1)))
+        np.testing.assert_array_equal(np.asarray(fastmath.tanh(x)), np.asarray(jnp.tanh(x)))
     x = _f32(np.linspace(-3, 3, 101))
     ds = jax.vmap(jax.grad(lambda v: fastmath.sincos(v)[0]))(x)
     dc = jax.vmap(jax.grad(lambda v: fastmath.sincos(v)[1]))(x)
@@ -106,6 +134,62 @@ def test_float64_is_exact_and_derivatives_are_the_exact_formulas():
     np.testing.assert_allclose(np.asarray(gx), -np.asarray(x, np.float64) / r2, rtol=1e-6, atol=1e-7)
     dr = jax.vmap(jax.grad(fastmath.rsqrt))(x * x + 1)
     np.testing.assert_allclose(np.asarray(dr), -0.5 * (np.asarray(x, np.float64) ** 2 + 1) ** -1.5, rtol=1e-6)
+    dt = jax.vmap(jax.grad(fastmath.tanh))(x)
+    np.testing.assert_allclose(np.asarray(dt), 1 - np.tanh(np.asarray(x, np.float64)) ** 2, atol=4e-6)
+
+
+# ------------------------------------------------------------------ the MLP's tanh form
+
+
+def _net(seed, act, width=10, depth=1):
+    sizes = [3] + [width] * depth + [1]
+    layers = init_mlp(jax.random.key(seed), sizes, dtype=jnp.float64, bias_init=0.3)
+    return make_net(layers, np.array([2.0, -0.5, 0.1]), np.array([1.5, 0.7, 2.0]))
+
+
+ACT_PAIRS = [(h, o) for h in ("tanh", "sigmoid", "linear") for o in ("tanh", "sigmoid", "linear")]
+
+
+@pytest.mark.parametrize("hidden,output", ACT_PAIRS)
+def test_tanh_form_is_the_same_network(hidden, output):
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(0)
+        x = jnp.asarray(rng.normal(0, 3, (2000, 3)))
+        for depth in (1, 2):
+            net = _net(depth, (hidden, output), depth=depth)
+            layers, acts, (a, c) = tanh_form(net, hidden, output)
+            h = x
+            for (w, b), name in zip(layers, acts):
+                h = h @ w + b
+                h = jnp.tanh(h) if name == "tanh" else h
+            np.testing.assert_allclose(np.asarray(a * h + c), np.asarray(net_apply(net, x, hidden, output)), atol=1e-12)
+        # float64 inputs take the plain formulas themselves
+        np.testing.assert_array_equal(
+            np.asarray(net_apply_fast(net, x, hidden, output)), np.asarray(net_apply(net, x, hidden, output))
+        )
+
+
+@pytest.mark.parametrize("hidden,output", [("tanh", "tanh"), ("sigmoid", "sigmoid")])
+def test_fast_float32_network_is_within_the_tanh_bound(hidden, output):
+    rng = np.random.default_rng(1)
+    x = rng.normal(0, 3, (20_000, 3))
+    with jax.enable_x64(True):
+        net64 = _net(7, (hidden, output))
+        exact = np.asarray(net_apply(net64, jnp.asarray(x), hidden, output))[:, 0]
+    net32 = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), net64)
+    one = jax.vmap(lambda v: net_apply_fast(net32, v, hidden, output))  # the controller's per-episode form
+    fast = np.asarray(one(_f32(x)), np.float64)[:, 0]
+    plain = np.asarray(net_apply(net32, _f32(x), hidden, output), np.float64)[:, 0]
+    # Each unit errs by at most TANH_MAX_ERROR (half of it through a sigmoid); the output
+    # layer adds its weights' sum of those, on top of float32 rounding (what plain float32 errs by).
+    w_out = float(np.abs(np.asarray(net64.layers[-1][0])).sum())
+    bound = fastmath.TANH_MAX_ERROR * (1 + w_out) + 2 * np.max(np.abs(plain - exact)) + 1e-6
+    assert np.max(np.abs(fast - exact)) <= bound
+    assert np.max(np.abs(fast - exact)) < 2e-5
+    g_fast = jax.grad(lambda n: jnp.sum(jax.vmap(lambda v: net_apply_fast(n, v, hidden, output))(_f32(x[:500]))))
+    g_plain = jax.grad(lambda n: jnp.sum(net_apply(n, _f32(x[:500]), hidden, output)))
+    for a, b in zip(jax.tree.leaves(g_fast(net32)), jax.tree.leaves(g_plain(net32))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-3)
 
 
 # ------------------------------------------------------------------ the fused observation
@@ -158,3 +242,24 @@ def test_fast_float32_statuses_match_plain_float64_numpy_on_10k_workspaces():
     assert len(np.unique(plain["status"])) >= 3
     both = (fast_status == plain["status"]) & (plain["status"] == jaxnav.Status.REACHED)
     np.testing.assert_allclose(np.asarray(fast.time)[both], plain["time"][both], rtol=1e-3)
+
+
+def _to64(tree):
+    return jax.tree.map(
+        lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(np.result_type(a), jnp.floating) else a, tree
+    )
+
+
+def test_fast_float32_mlp_statuses_match_plain_float64_on_10k_workspaces():
+    ctl, _ = load_mlp(TRAINED_MLP)  # a trained controller (relative encoding, width 32)
+    assert ctl.fast
+    n = 10_000
+    ws = jaxnav.sample_workspaces(jax.random.key(2027), n, jaxnav.WorkspaceConfig())
+    cfg = jaxnav.SimConfig(save_every=0)
+    cfg = cfg.replace(steps=jaxnav.horizon_steps(ws, cfg, 1.5, multiple=64))
+    fast = np.asarray(jaxnav.evaluate(ws, ctl, cfg).episodes.status)
+    with jax.enable_x64(True):
+        plain = np.asarray(jaxnav.evaluate(_to64(ws), _to64(ctl.replace(fast=False)), cfg).episodes.status)
+    agree = float(np.mean(fast == plain))
+    assert agree >= 0.999, f"statuses agree on {100 * agree:.3f} % of {n} episodes"
+    assert len(np.unique(plain)) >= 3  # reached, collided, out of bounds: not a vacuous agreement
