@@ -246,7 +246,7 @@ def test_fast_float32_statuses_match_plain_float64_numpy_on_10k_workspaces():
 
 def _to64(tree):
     return jax.tree.map(
-        lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(np.result_type(a), jnp.floating) else a, tree
+        lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a, tree
     )
 
 
