@@ -306,9 +306,9 @@ def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
         ctl = _mlp_controller(enc)
         if ctl is not None:
             variants.append((f"mlp10_{enc}_rollout", lambda ctl=ctl: _rollout_fn(ws, ctl, cfg)))
-    if ctl is not None:  # the plain network formulas (`fast=False`): what the MLP fast path brings
-        plain = ctl.replace(fast=False)
-        variants.append(("mlp10_relative_plain_rollout", lambda: _rollout_fn(ws, plain, cfg)))
+            if enc == "relative":  # the plain network formulas (`fast=False`): what the fast path brings
+                plain = ctl.replace(fast=False)
+                variants.append(("mlp10_relative_plain_rollout", lambda c=plain: _rollout_fn(ws, c, cfg)))
     if len(jax.local_devices()) > 1:  # what the batch split over the devices brings
         variants.append(("teacher_rollout_one_device", lambda: _one_device(ws, TeacherController(), cfg)))
     for name, make in variants:

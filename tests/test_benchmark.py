@@ -31,5 +31,7 @@ def test_tiny_benchmark_writes_json_and_plot(tmp_path):
     on_disk = json.loads((tmp_path / "b.json").read_text())
     assert set(on_disk) >= {"meta", "main", "scaling", "gradients"}
     assert res["main"]["numpy_teacher"]["steps_per_s"]["median"] > 0
+    for name in ("mlp10_relative_rollout", "mlp10_relative_plain_rollout", "mlp10_paper_rollout"):
+        assert res["main"][name]["steps_per_s"]["median"] > 0  # the fast path beside the plain formulas
     assert (tmp_path / "b.png").stat().st_size > 1000
     assert stat.S_IMODE((tmp_path / "b.png").stat().st_mode) & 0o044  # readable by others, like any file

@@ -141,7 +141,7 @@ def test_float64_is_exact_and_derivatives_are_the_exact_formulas():
 # ------------------------------------------------------------------ the MLP's tanh form
 
 
-def _net(seed, act, width=10, depth=1):
+def _net(seed, width=10, depth=1):
     sizes = [3] + [width] * depth + [1]
     layers = init_mlp(jax.random.key(seed), sizes, dtype=jnp.float64, bias_init=0.3)
     return make_net(layers, np.array([2.0, -0.5, 0.1]), np.array([1.5, 0.7, 2.0]))
@@ -156,7 +156,7 @@ def test_tanh_form_is_the_same_network(hidden, output):
         rng = np.random.default_rng(0)
         x = jnp.asarray(rng.normal(0, 3, (2000, 3)))
         for depth in (1, 2):
-            net = _net(depth, (hidden, output), depth=depth)
+            net = _net(depth, depth=depth)
             layers, acts, (a, c) = tanh_form(net, hidden, output)
             h = x
             for (w, b), name in zip(layers, acts):
@@ -174,7 +174,7 @@ def test_fast_float32_network_is_within_the_tanh_bound(hidden, output):
     rng = np.random.default_rng(1)
     x = rng.normal(0, 3, (20_000, 3))
     with jax.enable_x64(True):
-        net64 = _net(7, (hidden, output))
+        net64 = _net(7)
         exact = np.asarray(net_apply(net64, jnp.asarray(x), hidden, output))[:, 0]
     net32 = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), net64)
     one = jax.vmap(lambda v: net_apply_fast(net32, v, hidden, output))  # the controller's per-episode form
