@@ -38,8 +38,8 @@ def count_compilations():
 
 def _mlp(seed: int) -> MLPController:
     k1, k2 = jax.random.split(jax.random.key(seed))
-    a1 = make_net(init_mlp(k1, [3, 6, 1]), np.zeros(3, np.float32), np.ones(3, np.float32))
-    a2 = make_net(init_mlp(k2, [3, 6, 1]), np.zeros(3, np.float32), np.ones(3, np.float32))
+    a1 = make_net(init_mlp(k1, [3, 3, 1]), np.zeros(3, np.float32), np.ones(3, np.float32))
+    a2 = make_net(init_mlp(k2, [3, 3, 1]), np.zeros(3, np.float32), np.ones(3, np.float32))
     # Strongly typed leaves, as `load_mlp` and training produce them.
     return jaxnav.strong_leaves(MLPController(ann1=a1, ann2=a2))
 

@@ -13,7 +13,9 @@ from jaxnav.mlp import MLPController
 from jaxnav.nn import init_mlp, make_net
 
 
-def _mlp(seed=0, width=6, encoding="relative"):
+# Width 3: tracing and compiling a gradient through the rollout grows with the number of
+# hidden units (the fast path writes one tanh per unit), and nothing here depends on the width.
+def _mlp(seed=0, width=3, encoding="relative"):
     k1, k2 = jax.random.split(jax.random.key(seed))
     return MLPController(
         make_net(init_mlp(k1, (3, width, 1))), make_net(init_mlp(k2, (3, width, 1))), encoding=encoding
@@ -57,20 +59,20 @@ def test_gradient_matches_finite_differences_float64():
                 checked += 1
         assert checked == 8
         assert float(optax_norm(g)) > 0
-        # Rematerialisation changes memory, not the gradient.
-        g2 = jax.grad(lambda c: ft.batch_loss(c, ws, cfg, fc.__class__(**{**fc.__dict__, "remat": False})))(ctl)
-        for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g2)):
-            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
 
 
 def optax_norm(tree):
     return jnp.sqrt(sum(jnp.sum(x**2) for x in jax.tree.leaves(tree)))
 
 
-def test_truncated_window_changes_gradient_not_loss():
-    """Truncation cuts the graph at window starts: same forward value, a different (shorter-range) gradient."""
+def test_truncation_changes_the_gradient_not_the_loss_and_remat_changes_neither():
+    """Truncation cuts the graph at window starts: same forward value, a different (shorter-range) gradient.
+
+    Rematerialisation (`remat`) changes memory only: the same gradient.
+    """
     with jax.enable_x64(True):
-        ctl = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), _mlp())
+        # The teacher's eps_max is a differentiable leaf; truncation does not depend on the controller.
+        ctl = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), jaxnav.TeacherController(eps_max=1.4))
         ws = tuple(jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if x.dtype != bool else x, tuple(_ws())))
         cfg = jaxnav.SimConfig(dt=0.1, steps=30, save_every=0)
         out = {}
@@ -78,6 +80,11 @@ def test_truncated_window_changes_gradient_not_loss():
             fc = ft.FinetuneConfig(steps=30, window=window, margin=3.0, softness=0.5)
             out[window] = jax.value_and_grad(lambda c, fc=fc: ft.batch_loss(c, ws, cfg, fc))(ctl)
         np.testing.assert_allclose(out[30][0], out[5][0], rtol=1e-13)
+        # Rematerialisation changes memory, not the gradient.
+        no_remat = dataclasses.replace(fc, remat=False)
+        g = jax.grad(lambda c: ft.batch_loss(c, ws, cfg, no_remat))(ctl)
+        for a, b in zip(jax.tree.leaves(out[5][1]), jax.tree.leaves(g)):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
         diff = max(
             float(np.abs(np.asarray(a - b)).max())
             for a, b in zip(jax.tree.leaves(out[30][1]), jax.tree.leaves(out[5][1]))

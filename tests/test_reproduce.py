@@ -8,7 +8,10 @@ import pytest
 from jaxnav import reproduce
 from jaxnav.cli import main
 
-TINY = dataclasses.replace(reproduce.PRESETS["quick"], n_eval=96, n_teach=12, epochs=2, n_claims=16, paper_epochs=2)
+# Width 8: the MLP programs compile in a fraction of width 32's time (one tanh per hidden unit).
+TINY = dataclasses.replace(
+    reproduce.PRESETS["quick"], n_eval=96, n_teach=12, epochs=2, n_claims=16, paper_epochs=2, width=8
+)
 
 
 @pytest.fixture()
