@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -187,6 +188,39 @@ def batch_loss(controller, ws: tuple, cfg: SimConfig, fc: FinetuneConfig, robot=
     return jnp.mean(jax.vmap(lambda w: episode_loss(w, controller, cfg, fc, robot, reference))(ws))
 
 
+def _optimizer(fc: FinetuneConfig, labels):
+    return optax.chain(
+        optax.clip_by_global_norm(fc.clip_norm),
+        # A callable, since optax would call a controller (which is callable) given as labels.
+        optax.multi_transform({"train": optax.adam(fc.lr), "freeze": optax.set_to_zero()}, lambda _: labels),
+    )
+
+
+def _update_step(ctl, state, ws, reference, *, cfg, fc, robot, labels):
+    """One optimiser step; `labels` is the label tree flattened, `(treedef, leaves)`."""
+    opt = _optimizer(fc, jax.tree.unflatten(*labels))
+    loss, grads = jax.value_and_grad(batch_loss)(ctl, ws, cfg, fc, robot, reference)
+    gnorm = optax.tree.norm(grads)
+    updates, state = opt.update(grads, state, ctl)
+    return optax.apply_updates(ctl, updates), state, loss, gnorm
+
+
+# Settings that shape the step are static, so a second `finetune` call with the same
+# ones (a notebook cell run again, a sweep over seeds) reuses the compiled step.
+_update_jit = jax.jit(_update_step, static_argnames=("cfg", "fc", "robot", "labels"))
+
+
+def _update_fn(cfg: SimConfig, fc: FinetuneConfig, robot, labels):
+    """The jitted optimiser step for these settings (`fc.iterations` does not enter it)."""
+    static = dict(cfg=cfg, fc=dataclasses.replace(fc, iterations=1), robot=robot, labels=jax.tree.flatten(labels))
+    static["labels"] = (static["labels"][1], tuple(static["labels"][0]))
+    try:
+        hash(tuple(static.values()))
+    except TypeError:  # array-valued settings: a compilation for this call only, as a closure
+        return jax.jit(partial(_update_step, **static))
+    return partial(_update_jit, **static)
+
+
 def finetune(
     controller,
     key: jax.Array,
@@ -238,6 +272,10 @@ def finetune(
             starting controller; `TeacherController()` for on-policy imitation.
         progress: print a line every few iterations to stderr.
 
+    The optimiser step is compiled once per setting (`cfg`, `fc` but for `iterations`,
+    `robot`, the trainable mask and the controller's structure) and reused by later
+    calls with the same one, whatever the weights, seeds, pool or validation sets.
+
     Returns:
         `(tuned_controller, history)`, history a dict of lists `loss`, `grad_norm`,
         `seconds` (and `eps_max` after each iteration, for controllers that have one);
@@ -250,22 +288,12 @@ def finetune(
     fc.check()
     cfg.validate()
     labels = jax.tree.map(lambda m: "train" if m else "freeze", (trainable or default_trainable)(controller))
-    opt = optax.chain(
-        optax.clip_by_global_norm(fc.clip_norm),
-        # A callable, since optax would call a controller (which is callable) given as labels.
-        optax.multi_transform({"train": optax.adam(fc.lr), "freeze": optax.set_to_zero()}, lambda _: labels),
-    )
+    opt = _optimizer(fc, labels)
     # Strongly typed array leaves, so the first update does not change the signature and recompile.
     controller = strong_leaves(controller)
     reference = controller if reference is None else strong_leaves(reference)
     state = opt.init(controller)
-
-    @jax.jit
-    def update(ctl, state, ws, reference):
-        loss, grads = jax.value_and_grad(batch_loss)(ctl, ws, cfg, fc, robot, reference)
-        gnorm = optax.tree.norm(grads)
-        updates, state = opt.update(grads, state, ctl)
-        return optax.apply_updates(ctl, updates), state, loss, gnorm
+    update = _update_fn(cfg, fc, robot, labels)
 
     history = {"loss": [], "grad_norm": [], "seconds": []}
     scaled = hasattr(controller, "eps_max")

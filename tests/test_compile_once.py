@@ -1,5 +1,7 @@
 """Compile once: traced parameters and new workspaces of the same shape reuse the compiled kernels.
 
+`finetune` reuses its compiled optimiser step across calls with the same settings.
+
 Backend compilations are counted with `jax.monitoring` (every XLA compilation, of
 any function, reports its duration under one event name), so a recompilation
 anywhere on the path of `rollout` or `evaluate` (helpers included) is caught.
@@ -98,3 +100,16 @@ def test_top_level_rollout_equals_nested_rollout():
         np.testing.assert_allclose(
             np.asarray(getattr(top, name)), np.asarray(getattr(nested, name)), rtol=2e-6, atol=1e-6, err_msg=name
         )
+
+
+def test_a_second_finetune_call_reuses_the_compiled_step():
+    """`finetune` compiles its optimiser step once per setting: new weights, seed or iteration count reuse it."""
+    from jaxnav import finetune as ft
+
+    fc = ft.FinetuneConfig(iterations=1, batch=4, steps=16, window=8)
+    ft.finetune(_mlp(0), jax.random.key(0), fc=fc, progress=False)
+    with count_compilations() as events:
+        tuned, hist = ft.finetune(_mlp(1), jax.random.key(1), fc=dataclasses.replace(fc, iterations=2), progress=False)
+    assert len(hist["loss"]) == 2 and all(np.isfinite(hist["loss"]))
+    assert events == [], f"{len(events)} compilations in the second call"
+    assert not np.array_equal(np.asarray(tuned.ann1.layers[0][0]), np.asarray(_mlp(1).ann1.layers[0][0]))

@@ -171,7 +171,8 @@ def test_hard_workspaces_keep_collisions_and_near_misses():
 
 def test_finetune_with_a_pool_mixes_it_into_every_batch():
     ctl = _mlp(2)
-    fc = ft.FinetuneConfig(iterations=3, batch=8, steps=40, window=20)
+    # The settings of test_finetune_updates_only_network_weights: its compiled step is reused.
+    fc = ft.FinetuneConfig(iterations=3, batch=8, steps=60, window=20)
     pool = jaxnav.sample_workspaces(jax.random.key(9), 5, jaxnav.WorkspaceConfig())
     tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, pool=pool, pool_fraction=0.5, progress=False)
     assert len(hist["loss"]) == 3 and all(np.isfinite(hist["loss"]))
