@@ -183,16 +183,19 @@ def _rsqrt32(x):
     return jnp.where(x > 0, jnp.where(x < jnp.inf, y, 0.0), jnp.where(x == 0, jnp.inf, jnp.nan))
 
 
-@jax.custom_jvp
-def _rsqrt32_jvp(x):
-    return _rsqrt32(x)
+def _with_derivative(f, dydx):
+    """`f` as a `custom_jvp` whose derivative is `dydx(y)` at `y = f(x)`: no transcendental of its own."""
+    g = jax.custom_jvp(f)
+
+    @g.defjvp
+    def _rule(primals, tangents):
+        y = g(primals[0])
+        return y, dydx(y) * tangents[0]
+
+    return g
 
 
-@_rsqrt32_jvp.defjvp
-def _rsqrt32_rule(primals, tangents):
-    (x,), (t,) = primals, tangents
-    y = _rsqrt32_jvp(x)
-    return y, -0.5 * y * y * y * t
+_rsqrt32_jvp = _with_derivative(_rsqrt32, lambda y: -0.5 * y * y * y)
 
 
 def rsqrt(x):
@@ -214,16 +217,7 @@ def _tanh32(x):
     return xc * _horner(z, _TANH_P) / _horner(z, _TANH_Q)
 
 
-@jax.custom_jvp
-def _tanh32_jvp(x):
-    return _tanh32(x)
-
-
-@_tanh32_jvp.defjvp
-def _tanh32_rule(primals, tangents):
-    (x,), (t,) = primals, tangents
-    y = _tanh32_jvp(x)
-    return y, (1.0 - y * y) * t
+_tanh32_jvp = _with_derivative(_tanh32, lambda y: 1.0 - y * y)
 
 
 def tanh(x):
