@@ -212,8 +212,8 @@ _update_jit = jax.jit(_update_step, static_argnames=("cfg", "fc", "robot", "labe
 
 def _update_fn(cfg: SimConfig, fc: FinetuneConfig, robot, labels):
     """The jitted optimiser step for these settings (`fc.iterations` does not enter it)."""
-    static = dict(cfg=cfg, fc=dataclasses.replace(fc, iterations=1), robot=robot, labels=jax.tree.flatten(labels))
-    static["labels"] = (static["labels"][1], tuple(static["labels"][0]))
+    leaves, treedef = jax.tree.flatten(labels)
+    static = dict(cfg=cfg, fc=dataclasses.replace(fc, iterations=1), robot=robot, labels=(treedef, tuple(leaves)))
     try:
         hash(tuple(static.values()))
     except TypeError:  # array-valued settings: a compilation for this call only, as a closure

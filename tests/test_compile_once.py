@@ -113,3 +113,12 @@ def test_a_second_finetune_call_reuses_the_compiled_step():
     assert len(hist["loss"]) == 2 and all(np.isfinite(hist["loss"]))
     assert events == [], f"{len(events)} compilations in the second call"
     assert not np.array_equal(np.asarray(tuned.ann1.layers[0][0]), np.asarray(_mlp(1).ann1.layers[0][0]))
+    # An array-valued setting cannot be a static key: that call compiles a step of its own,
+    # with the same result.
+    as_array = dataclasses.replace(fc, iterations=2, lr=jax.numpy.asarray(fc.lr))
+    with count_compilations() as events:
+        again, hist2 = ft.finetune(_mlp(1), jax.random.key(1), fc=as_array, progress=False)
+    assert len(events) >= 1
+    assert hist2["loss"] == hist["loss"]
+    for a, b in zip(jax.tree.leaves(again), jax.tree.leaves(tuned)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
