@@ -179,6 +179,8 @@ def test_fast_float32_network_is_within_the_tanh_bound(hidden, output):
     net32 = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), net64)
     one = jax.vmap(lambda v: net_apply_fast(net32, v, hidden, output))  # the controller's per-episode form
     fast = np.asarray(one(_f32(x)), np.float64)[:, 0]
+    # A batch `[N, 3]` at once takes the vector tanh, the same formula.
+    np.testing.assert_allclose(np.asarray(net_apply_fast(net32, _f32(x), hidden, output))[:, 0], fast, atol=1e-6)
     plain = np.asarray(net_apply(net32, _f32(x), hidden, output), np.float64)[:, 0]
     # Each unit errs by at most TANH_MAX_ERROR (half of it through a sigmoid); the output
     # layer adds its weights' sum of those, on top of float32 rounding (what plain float32 errs by).

@@ -80,9 +80,10 @@ def test_truncation_changes_the_gradient_not_the_loss_and_remat_changes_neither(
             fc = ft.FinetuneConfig(steps=30, window=window, margin=3.0, softness=0.5)
             out[window] = jax.value_and_grad(lambda c, fc=fc: ft.batch_loss(c, ws, cfg, fc))(ctl)
         np.testing.assert_allclose(out[30][0], out[5][0], rtol=1e-13)
-        # Rematerialisation changes memory, not the gradient.
-        no_remat = dataclasses.replace(fc, remat=False)
-        g = jax.grad(lambda c: ft.batch_loss(c, ws, cfg, no_remat))(ctl)
+        # Rematerialisation changes memory, not the loss or the gradient.
+        no_remat = ft.FinetuneConfig(steps=30, window=5, margin=3.0, softness=0.5, remat=False)
+        loss, g = jax.value_and_grad(lambda c: ft.batch_loss(c, ws, cfg, no_remat))(ctl)
+        np.testing.assert_allclose(loss, out[5][0], rtol=1e-13)
         for a, b in zip(jax.tree.leaves(out[5][1]), jax.tree.leaves(g)):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
         diff = max(
