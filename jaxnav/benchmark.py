@@ -360,10 +360,11 @@ def _scaling(kind, values, batch, k, steps, np_steps, repeats, log) -> list:
         res = _summarise(_alternate(fns, repeats), work, "numpy" if "numpy" in fns else None)
         row = dict(batch=b, obstacles=kk, steps=s, compile_s=comp_s, trace_lower_s=lower_s, **res)
         rows.append(row)
-        ratio = res["jax"].get("ratio_vs_numpy", {}).get("median", float("nan"))
+        ratio = res["jax"].get("ratio_vs_numpy")  # none for the step counts: NumPy's rate does not depend on them
         log(
             f"  {kind}={v}: {res['jax']['steps_per_s']['median'] / 1e6:.2f} M robot-steps/s"
-            f" (x{ratio:.1f} NumPy), compile {comp_s:.1f} s"
+            + (f" (x{ratio['median']:.1f} NumPy)" if ratio else "")
+            + f", compile {comp_s:.1f} s"
         )
     return rows
 

@@ -24,6 +24,10 @@ from jaxnav import fastmath
 
 # Clearance given to masked obstacle slots; large but far from float32 overflow.
 FAR = 1.0e9
+# Obstacles per nearest-obstacle reduction. XLA's CPU reduction loop vectorises over the
+# batch only while it can unroll the loop over the obstacles: at 18 slots and more it ran
+# scalar, and the teacher rollout fell from 56 to 8 M robot-steps/s (16 against 18 obstacles).
+NEAREST_CHUNK = 16
 
 
 class Observation(NamedTuple):
@@ -144,14 +148,29 @@ def geometry(pos, target, centers, offset) -> Geometry:
 
     Split from `assemble` so that the integrator can run this part as array code
     (one fused reduction over the obstacles) and the rest, with the controller,
-    through `jaxnav.robots.scalarized`.
+    through `jaxnav.robots.scalarized`. More than `NEAREST_CHUNK` obstacles are
+    reduced in chunks of that many, each computed from its own slice of `centers`
+    (the same operations per obstacle, so the same bits as one reduction).
     """
     px, py = pos[0], pos[1]
-    ox, oy = centers[:, 0] - px, centers[:, 1] - py  # [K]
-    q = ox * ox + oy * oy
-    dist = jnp.sqrt(q)  # hardware sqrt: cheaper here than q * rsqrt(q) (measured)
-    raw = dist - offset  # about FAR + |o - x| for masked slots
-    R, wx, wy = nearest(raw, ox, oy)
+
+    def part(c, off):
+        ox, oy = c[:, 0] - px, c[:, 1] - py  # [k]
+        q = ox * ox + oy * oy
+        raw = jnp.sqrt(q) - off  # hardware sqrt: cheaper here than q * rsqrt(q) (measured)
+        return ox, oy, q, raw  # raw is about FAR + |o - x| for masked slots
+
+    ox, oy, q, raw = part(centers, offset)
+    k = centers.shape[0]
+    if k <= NEAREST_CHUNK:
+        R, wx, wy = nearest(raw, ox, oy)
+    else:
+        best = None
+        for s in range(0, k, NEAREST_CHUNK):
+            cx, cy, _, craw = part(centers[s : s + NEAREST_CHUNK], offset[s : s + NEAREST_CHUNK])
+            r = nearest(craw, cx, cy)
+            best = r if best is None else _pick(best, r)  # an earlier chunk wins ties, like argmin
+        R, wx, wy = best
     R = jnp.minimum(R, FAR)  # exactly FAR when every slot is masked
     return Geometry(tx=target[0] - px, ty=target[1] - py, ox=ox, oy=oy, q=q, raw=raw, R=R, wx=wx, wy=wy)
 

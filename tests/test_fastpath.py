@@ -11,6 +11,7 @@ the teacher a NumPy implementation of the same step
 networks (`fast=False`) in float64.
 """
 
+import sys
 from pathlib import Path
 
 import jax
@@ -21,12 +22,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import jaxnav
+import jaxnav.observe
 from jaxnav import fastmath
 from jaxnav.benchmark import numpy_teacher_run
 from jaxnav.netfile import load_mlp
 from jaxnav.nn import init_mlp, make_net, net_apply, net_apply_fast, tanh_form
-from jaxnav.observe import observe
+from jaxnav.observe import geometry, observe
 
+observe_module = sys.modules["jaxnav.observe"]  # the facade's `observe` is the function
 TRAINED_MLP = Path(__file__).resolve().parents[1] / "experiments" / "results" / "finetune_mlp.npz"
 
 F32 = st.floats(width=32, allow_nan=False, allow_infinity=False, allow_subnormal=False)  # XLA CPU flushes subnormals
@@ -197,9 +200,11 @@ def test_fast_float32_network_is_within_the_tanh_bound(hidden, output):
 # ------------------------------------------------------------------ the fused observation
 
 
-def test_fused_observation_matches_the_textbook_formulas():
+@pytest.mark.parametrize("k", [6, 37])  # 37: three chunks of the nearest-obstacle reduction
+def test_fused_observation_matches_the_textbook_formulas(k):
+    assert 37 > 2 * observe_module.NEAREST_CHUNK
     rng = np.random.default_rng(1)
-    n, k = 4000, 6
+    n = 4000
     pos = rng.uniform(0, 30, (n, 2))
     target = rng.uniform(0, 30, (n, 2))
     centers = rng.uniform(0, 30, (n, k, 2))
@@ -224,6 +229,49 @@ def test_fused_observation_matches_the_textbook_formulas():
     angles = jax.vmap(lambda o: (o.theta, o.phi))(obs)
     assert np.max(np.abs(wrap(np.asarray(angles[0], np.float64) - theta))) < 1e-5
     assert np.max(np.abs(wrap(np.asarray(angles[1], np.float64) - phi))) < 1e-5
+
+
+def _nearest_of(pos, centers, offset, chunk, monkeypatch):
+    """`geometry`'s (R, wx, wy) and the gradient of R, traced afresh with `NEAREST_CHUNK = chunk`."""
+    monkeypatch.setattr(observe_module, "NEAREST_CHUNK", chunk)
+    tgt = jnp.zeros(2, jnp.float32)
+
+    def one(p, c, o):
+        g = geometry(p, tgt, c, o)
+        return g.R, g.wx, g.wy
+
+    out = jax.jit(jax.vmap(one))(pos, centers, offset)
+    grads = jax.jit(jax.vmap(jax.grad(lambda p, c, o: one(p, c, o)[0], argnums=(0, 1))))(pos, centers, offset)
+    return [np.asarray(a) for a in (*out, *grads)]
+
+
+def test_chunked_nearest_obstacle_equals_one_reduction(monkeypatch):
+    """More obstacles than NEAREST_CHUNK: the chunked reduction gives the same bits and gradients,
+    ties (duplicated obstacles) go to the first slot as with argmin, and masked slots never win."""
+    rng = np.random.default_rng(7)
+    n, k = 3000, 40
+    pos = rng.uniform(0, 30, (n, 2)).astype(np.float32)
+    centers = rng.uniform(0, 30, (n, k, 2)).astype(np.float32)
+    centers[:, 25] = centers[:, 3]  # a tie across chunks: slot 3 must win
+    offset = rng.uniform(0.5, 2.5, (n, k)).astype(np.float32)
+    offset[:, 25] = offset[:, 3]
+    masked = rng.random((n, k)) < 0.3
+    masked[:, 25] = masked[:, 3]
+    offset = np.where(masked, -observe_module.FAR, offset).astype(np.float32)
+    args = [jnp.asarray(a) for a in (pos, centers, offset)]
+    one_pass = _nearest_of(*args, chunk=10**6, monkeypatch=monkeypatch)
+    chunked = _nearest_of(*args, chunk=16, monkeypatch=monkeypatch)
+    for a, b in zip(one_pass, chunked):
+        np.testing.assert_array_equal(a, b)
+    clear = np.where(masked, np.inf, np.linalg.norm(centers - pos[:, None], axis=-1) - offset)
+    j = np.argmin(clear, axis=1)
+    assert np.any(j == 3) and not np.any(j == 25)  # the duplicate never wins over slot 3
+    rows = np.arange(n)
+    np.testing.assert_allclose(chunked[0], clear[rows, j], atol=2e-5)
+    np.testing.assert_allclose(chunked[1], centers[rows, j, 0] - pos[:, 0], atol=1e-5)
+    # dR/dcentre is non-zero for the nearest obstacle only (as argmin plus indexing)
+    nonzero = np.abs(chunked[4]).sum(-1) > 0
+    assert np.array_equal(np.argmax(nonzero, axis=1), j) and np.all(nonzero.sum(1) == 1)
 
 
 # ------------------------------------------------------------------ statuses against the plain implementation
