@@ -162,7 +162,7 @@ def geometry(pos, target, centers, offset) -> Geometry:
 
     ox, oy, q, raw = part(centers, offset)
     k = centers.shape[0]
-    if k <= NEAREST_CHUNK:
+    if k <= NEAREST_CHUNK:  # the arrays above, shared with `assemble` (a one-chunk recompute changed APF's program)
         R, wx, wy = nearest(raw, ox, oy)
     else:
         best = None

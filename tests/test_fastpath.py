@@ -11,7 +11,7 @@ the teacher a NumPy implementation of the same step
 networks (`fast=False`) in float64.
 """
 
-import sys
+import importlib
 from pathlib import Path
 
 import jax
@@ -22,14 +22,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import jaxnav
-import jaxnav.observe
 from jaxnav import fastmath
 from jaxnav.benchmark import numpy_teacher_run
 from jaxnav.netfile import load_mlp
 from jaxnav.nn import init_mlp, make_net, net_apply, net_apply_fast, tanh_form
 from jaxnav.observe import geometry, observe
 
-observe_module = sys.modules["jaxnav.observe"]  # the facade's `observe` is the function
+observe_module = importlib.import_module("jaxnav.observe")  # `jaxnav.observe` is the facade's function
 TRAINED_MLP = Path(__file__).resolve().parents[1] / "experiments" / "results" / "finetune_mlp.npz"
 
 F32 = st.floats(width=32, allow_nan=False, allow_infinity=False, allow_subnormal=False)  # XLA CPU flushes subnormals
