@@ -8,6 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxnav.errors import JaxnavError
 from jaxnav.observe import FAR
 from jaxnav.status import Status
 
@@ -71,14 +72,35 @@ class Episodes(NamedTuple):
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval for a binomial share `k / n` (95 % by default)."""
+    """Wilson score interval for a binomial share `k / n` (95 % by default).
+
+    The bounds always bracket `k / n` and stay in `[0, 1]`; the lower bound is
+    exactly 0.0 when `k == 0` and the upper bound exactly 1.0 when `k == n`
+    (round-off would otherwise leave them a few ulps inside, and error bars
+    computed as `share - lower` would come out negative).
+
+    Args:
+        k: successes, an integer in `[0, n]`.
+        n: trials, an integer >= 0.
+        z: the normal quantile of the confidence level (1.96 for 95 %).
+
+    Returns:
+        `(lower, upper)`, shares in `[0, 1]`; `(nan, nan)` when `n == 0`.
+
+    Raises:
+        JaxnavError: if `k` is outside `[0, n]`.
+    """
     if n == 0:
         return (math.nan, math.nan)
+    if not 0 <= k <= n:
+        raise JaxnavError(f"wilson_interval: need 0 <= k <= n, got k = {k}, n = {n}")
     p = k / n
     denom = 1 + z**2 / n
     centre = (p + z**2 / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    lo = 0.0 if k == 0 else min(p, max(0.0, centre - half))
+    hi = 1.0 if k == n else max(p, min(1.0, centre + half))
+    return (lo, hi)
 
 
 def _median(x: np.ndarray) -> float:
