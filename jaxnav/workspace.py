@@ -235,6 +235,10 @@ class WorkspaceConfig:
         min_start_target: minimum start-target distance.
         candidates: candidate draws per placement; more makes dense requests succeed.
         max_rounds: how often failed workspaces are redrawn before giving up.
+        target_max_clearance: if set, the target disk keeps at most this clearance
+            from the nearest inflated obstacle (the same quantity that `clearance`
+            bounds from below), so every target lies near an obstacle; needs at
+            least one obstacle per workspace. None (default) sets no upper bound.
     """
 
     n_obstacles: tuple[int, int] = (8, 8)
@@ -249,6 +253,7 @@ class WorkspaceConfig:
     min_start_target: float = 10.0
     candidates: int = 32
     max_rounds: int = 8
+    target_max_clearance: float | None = None
 
     def check(self) -> None:
         """Rejects requests that are malformed or cannot be satisfied."""
@@ -270,6 +275,17 @@ class WorkspaceConfig:
                 raise JaxnavError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if self.candidates < 1 or self.max_rounds < 1:
             raise JaxnavError("candidates and max_rounds must be >= 1")
+        if self.target_max_clearance is not None:
+            tmc = float(self.target_max_clearance)
+            if not math.isfinite(tmc) or tmc < self.clearance:
+                raise JaxnavError(
+                    f"target_max_clearance: need a finite number >= clearance {self.clearance:g}, "
+                    f"got {self.target_max_clearance}"
+                )
+            if kmin < 1:
+                raise JaxnavError(
+                    "target_max_clearance: needs at least one obstacle per workspace (n_obstacles min >= 1)"
+                )
         lo = max(self.margin, self.robot_radius, self.target_radius)
         if 2 * lo >= min(w, h):
             which = max(("margin", "robot_radius", "target_radius"), key=lambda k: getattr(self, k))
@@ -366,7 +382,12 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None 
     start = _pick(ps, i_s)
     pt = lo + jax.random.uniform(k_target, (n, cand, 2)) * span
     far = jnp.linalg.norm(pt - start[:, None], axis=-1) >= max(c.min_start_target, c.target_radius * 1.0001)
-    i_t, ok_t = _first_true(clear_of_obstacles(pt, c.target_radius) & far & reachable(pt, c.target_radius))
+    ok_pt = clear_of_obstacles(pt, c.target_radius) & far & reachable(pt, c.target_radius)
+    if c.target_max_clearance is not None:
+        dist = jnp.linalg.norm(pt[:, :, None] - centers[:, None], axis=-1)
+        clear = dist - radii[:, None] - c.robot_radius - c.target_radius
+        ok_pt = ok_pt & jnp.any((clear <= c.target_max_clearance) & mask[:, None], axis=-1)
+    i_t, ok_t = _first_true(ok_pt)
     target = _pick(pt, i_t)
     ok = slot_ok.all(axis=0) & ok_s & ok_t
     return (start, target, centers, radii, mask), ok
