@@ -17,6 +17,7 @@ from jaxnav.resume import evaluate_resumable
 from jaxnav.robots import PointMass, RPArm
 from jaxnav.solver import EULER, RK4, ButcherTableau, rk_step
 from jaxnav.status import Status
+from jaxnav.suites import SUITES, Suite, evaluate_suite, paired_sign_test, sample_suite
 from jaxnav.sweep import SweepResult, sweep
 from jaxnav.train import TrainConfig, evaluate_networks, train_controller, train_networks
 from jaxnav.workspace import (

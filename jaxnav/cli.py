@@ -1419,7 +1419,11 @@ def _cmd_benchmark(args) -> int:
 # ----------------------------------------------------------------------------- main
 
 COMMANDS = (_add_evaluate, _add_plot, _add_sweep, _add_finetune, _add_reproduce, _add_benchmark)
-EXTERNAL_COMMANDS = tuple(f for f in (getattr(cli_nn, "add_parsers", None),) if f is not None)
+EXTERNAL_COMMANDS = tuple(
+    f
+    for f in (getattr(cli_nn, "add_parsers", None), __import__("jaxnav.cli_suite").cli_suite.add_parsers)
+    if f is not None
+)
 """`add_parsers(subparsers)` of other modules: `jaxnav.cli_nn` (teach, train, record)."""
 
 
