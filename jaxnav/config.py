@@ -28,6 +28,12 @@ class SimConfig:
         robot_radius: protective radius `rt`, length.
         target_radius: target radius `rT`, length.
         save_every: keep the position every this many steps (0: only start and end).
+        walls: the controller sees the four walls of the workspace as obstacles: they
+            join the nearest-obstacle search (clearance `distance - robot_radius`,
+            direction the wall's outward normal) for every controller and robot.
+            Statuses do not change meaning: touching a disk is COLLIDED, leaving the
+            workspace OUT_OF_BOUNDS. Static (it changes the program). False is the
+            paper's set-up, whose rules see disks only.
     """
 
     dt: float = 0.1
@@ -37,6 +43,7 @@ class SimConfig:
     robot_radius: float = 0.25
     target_radius: float = 1.0
     save_every: int = dataclasses.field(default=10, metadata=dict(static=True))
+    walls: bool = dataclasses.field(default=False, metadata=dict(static=True))
 
     def replace(self, **changes) -> SimConfig:
         return dataclasses.replace(self, **changes)
@@ -54,6 +61,8 @@ class SimConfig:
             raise JaxnavError(f"save_every: need an integer >= 0, got {self.save_every!r}")
         if self.save_every and self.steps % self.save_every:
             raise JaxnavError(f"save_every: {self.save_every} does not divide steps={self.steps}")
+        if not isinstance(self.walls, (bool, np.bool_)):
+            raise JaxnavError(f"walls: need True or False, got {self.walls!r}")
         for name, positive in (
             ("dt", True),
             ("v0", True),

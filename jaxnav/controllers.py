@@ -38,7 +38,7 @@ def _static(default):
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class TeacherController:
-    """The paper's Rules 1-4, with the turn sign of DESIGN.md section 2.
+    """The paper's Rules 1-4, turning away from the obstacle (`eps > 0` is left).
 
     The robot turns only while the nearest obstacle is closer than `d_max`
     (Rule 2) and it heads towards it (`cos(theta - phi) > 0`). It turns away
@@ -52,14 +52,27 @@ class TeacherController:
         literal_rule3: apply the paper's Rule 3 as printed ("turn right if
             theta >= phi", raw angles), which turns towards the obstacle. For
             demonstrating that error only.
+        target_aware: also require the obstacle to be nearer than the target
+            (`R < d`): an obstacle beyond the target no longer makes the robot turn.
+            The paper's rules keep turning away from such an obstacle, the turn tends
+            to pi/2 and the approach rate `v cos(eps)` to zero, so the robot can stop
+            short of a target that lies close to an obstacle. False: the paper's rules.
     """
 
     eps_max: float = HALF_PI
     literal_rule3: bool = _static(False)
+    target_aware: bool = _static(False)
+
+    def turning(self, obs: Observation) -> jax.Array:
+        """Whether the rules turn at all (Rule 2, and the target test if `target_aware`)."""
+        turn = (obs.R < obs.d_max) & (obs.cos_delta > 0)
+        if self.target_aware:
+            turn = turn & (obs.R < obs.d)
+        return turn
 
     def direction(self, obs: Observation) -> jax.Array:
         """Turn direction label in {-1, 0, +1} (ANN1's target)."""
-        turn = (obs.R < obs.d_max) & (obs.cos_delta > 0)
+        turn = self.turning(obs)
         if self.literal_rule3:
             side = jnp.where(obs.theta >= obs.phi, -1.0, 1.0)
         else:
@@ -68,8 +81,7 @@ class TeacherController:
 
     def magnitude(self, obs: Observation) -> jax.Array:
         """`|eps| / eps_max` in [0, 1] (ANN2's target); 0 where no turn is needed."""
-        turn = (obs.R < obs.d_max) & (obs.cos_delta > 0)
-        return jnp.where(turn, obs.cos_delta, 0.0)
+        return jnp.where(self.turning(obs), obs.cos_delta, 0.0)
 
     def __call__(self, obs: Observation) -> jax.Array:
         return self.direction(obs) * self.magnitude(obs) * self.eps_max
@@ -105,7 +117,7 @@ class APFController:
         force = self.k_att * obs.d * obs.u + jnp.sum(push[:, None] * obs.away, axis=0)
         # Angle from u to force: atan2(u x f, u . f). fastmath.atan2 (a vectorising
         # polynomial in float32, error <= 4e-7 rad; exact in float64) because XLA's CPU
-        # atan2 is a scalar library call and dominated the step (DESIGN.md section 6).
+        # atan2 is a scalar library call and dominated the step.
         c = obs.u[0] * force[0] + obs.u[1] * force[1]
         s = obs.u[0] * force[1] - obs.u[1] * force[0]
         return jnp.clip(fastmath.atan2(s, c), -self.eps_max, self.eps_max)

@@ -223,6 +223,7 @@ def _scene(ws1, cfg: SimConfig, robot) -> Scene:
         offset=clearance_offset(radii, mask, rt),
         speed=jnp.abs(v0) / (d0 * d0),
         inv_d0=1.0 / d0,
+        walls=size if cfg.walls else None,
     )
 
 

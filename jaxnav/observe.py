@@ -38,8 +38,10 @@ class Observation(NamedTuple):
         u: `[2]` unit vector towards the target, `(cos theta, sin theta)`.
         R: `[]` clearance to the nearest (inflated) obstacle, `|o - x| - r - rt`.
         w: `[2]` unit vector towards the nearest obstacle centre, `(cos phi, sin phi)`.
-        clearance: `[K]` clearance to every obstacle (`FAR` for masked slots).
-        away: `[K, 2]` unit vectors from each obstacle centre towards the robot.
+        clearance: `[K]` clearance to every obstacle (`FAR` for masked slots); with
+            walls, four more entries, one per wall.
+        away: `[K, 2]` unit vectors from each obstacle centre towards the robot (a
+            wall's inward normal).
         d_max: `[]` the turning distance of Rule 2.
     """
 
@@ -130,20 +132,40 @@ def _nearest_jvp(primals, tangents):
 
 
 class Geometry(NamedTuple):
-    """The position-dependent vectors behind an `Observation` (see `geometry`)."""
+    """The position-dependent vectors behind an `Observation` (see `geometry`).
+
+    With walls, the `[K]` arrays carry four more entries after the obstacles, one
+    per wall (left, bottom, right, top): the wall's outward unit normal as the
+    offset (`q = 1`) and `distance - robot_radius` as the clearance.
+    """
 
     tx: jax.Array  # [] target - x
     ty: jax.Array
-    ox: jax.Array  # [K] obstacle centre - x
+    ox: jax.Array  # [K] obstacle centre - x (K + 4 with walls)
     oy: jax.Array
     q: jax.Array  # [K] squared centre distance
     raw: jax.Array  # [K] clearance before the FAR cap
-    R: jax.Array  # [] nearest clearance (capped at FAR)
-    wx: jax.Array  # [] centre offset of the nearest obstacle
+    R: jax.Array  # [] nearest clearance (capped at FAR), walls included when seen
+    wx: jax.Array  # [] centre offset of the nearest obstacle (a wall's normal)
     wy: jax.Array
+    R_disk: jax.Array  # [] nearest clearance of the disks alone (what COLLIDED is judged on)
 
 
-def geometry(pos, target, centers, offset) -> Geometry:
+def wall_entries(pos, size, robot_radius):
+    """The four walls as obstacles: `(clearance, nx, ny)`, each a tuple of four scalars.
+
+    Order: left (`x = 0`), bottom (`y = 0`), right (`x = W`), top (`y = H`). The
+    offset of a wall is its outward unit normal, the direction from the robot to
+    the wall's nearest point.
+    """
+    px, py = pos[0], pos[1]
+    one, zero = jnp.ones((), px.dtype), jnp.zeros((), px.dtype)
+    rt = jnp.asarray(robot_radius, px.dtype)
+    clear = (px - rt, py - rt, size[0] - px - rt, size[1] - py - rt)
+    return clear, (-one, zero, one, zero), (zero, -one, zero, one)
+
+
+def geometry(pos, target, centers, offset, walls=None) -> Geometry:
     """The obstacle pass of `observe`: offsets, distances and the nearest obstacle.
 
     Split from `assemble` so that the integrator can run this part as array code
@@ -151,6 +173,13 @@ def geometry(pos, target, centers, offset) -> Geometry:
     through `jaxnav.robots.scalarized`. More than `NEAREST_CHUNK` obstacles are
     reduced in chunks of that many, each computed from its own slice of `centers`
     (the same operations per obstacle, so the same bits as one reduction).
+
+    Args:
+        pos: `[2]` position; target: `[2]`; centers: `[K, 2]`; offset: `[K]`
+            (`clearance_offset`).
+        walls: None (the disks alone), or `(size, robot_radius)` with `size` the `[2]`
+            workspace size: the four walls then compete with the disks for the
+            nearest obstacle (a disk wins a tie) and are appended to the `[K]` arrays.
     """
     px, py = pos[0], pos[1]
 
@@ -163,16 +192,26 @@ def geometry(pos, target, centers, offset) -> Geometry:
     ox, oy, q, raw = part(centers, offset)
     k = centers.shape[0]
     if k <= NEAREST_CHUNK:  # the arrays above, shared with `assemble` (a one-chunk recompute changed APF's program)
-        R, wx, wy = nearest(raw, ox, oy)
+        best = nearest(raw, ox, oy)
     else:
         best = None
         for s in range(0, k, NEAREST_CHUNK):
             cx, cy, _, craw = part(centers[s : s + NEAREST_CHUNK], offset[s : s + NEAREST_CHUNK])
             r = nearest(craw, cx, cy)
             best = r if best is None else _pick(best, r)  # an earlier chunk wins ties, like argmin
-        R, wx, wy = best
-    R = jnp.minimum(R, FAR)  # exactly FAR when every slot is masked
-    return Geometry(tx=target[0] - px, ty=target[1] - py, ox=ox, oy=oy, q=q, raw=raw, R=R, wx=wx, wy=wy)
+    R_disk = jnp.minimum(best[0], FAR)  # exactly FAR when every slot is masked
+    if walls is not None:
+        size, rt = walls
+        wc, wnx, wny = wall_entries(pos, size, rt)
+        for entry in zip(wc, wnx, wny):
+            best = _pick(best, entry)  # scalar selects: the disks' reduction stays one fused pass
+        ox = jnp.concatenate([ox, jnp.stack(wnx)])
+        oy = jnp.concatenate([oy, jnp.stack(wny)])
+        q = jnp.concatenate([q, jnp.ones((4,), q.dtype)])
+        raw = jnp.concatenate([raw, jnp.stack(wc)])
+    R, wx, wy = best
+    R = jnp.minimum(R, FAR)
+    return Geometry(tx=target[0] - px, ty=target[1] - py, ox=ox, oy=oy, q=q, raw=raw, R=R, wx=wx, wy=wy, R_disk=R_disk)
 
 
 def assemble(g: Geometry, d_max) -> Observation:
@@ -189,8 +228,8 @@ def assemble(g: Geometry, d_max) -> Observation:
     return Observation(d=d, u=u, R=g.R, w=w, clearance=clearance, away=away, d_max=jnp.asarray(d_max, d.dtype))
 
 
-def observe(pos, target, centers, radii, mask, robot_radius, d_max, *, offset=None) -> Observation:
-    """Nearest-obstacle features of DESIGN.md section 2 for one position.
+def observe(pos, target, centers, radii, mask, robot_radius, d_max, *, offset=None, size=None) -> Observation:
+    """Nearest-obstacle features for one position.
 
     Written component by component, with `jaxnav.fastmath.rsqrt` for the unit
     vectors: in float32 every operation here is a multiply, add or compare, so
@@ -205,10 +244,13 @@ def observe(pos, target, centers, radii, mask, robot_radius, d_max, *, offset=No
         robot_radius: `rt`.
         d_max: turning distance, passed through to the controller.
         offset: optional `clearance_offset(radii, mask, robot_radius)`, precomputed.
+        size: optional `[2]` workspace size: the four walls are then seen as obstacles
+            (`SimConfig.walls`), and `clearance`/`away` get four wall entries.
 
     Returns:
         An `Observation`.
     """
     if offset is None:
         offset = clearance_offset(radii, mask, robot_radius)
-    return assemble(geometry(pos, target, centers, offset), d_max)
+    walls = None if size is None else (jnp.asarray(size), robot_radius)
+    return assemble(geometry(pos, target, centers, offset, walls), d_max)

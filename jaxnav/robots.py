@@ -36,6 +36,8 @@ class Scene(NamedTuple):
             (computed on the fly when None).
         speed: optional `[]` `|v0| / d0^2`, so that `v = speed * d^2`.
         inv_d0: optional `[]` `1 / d0`.
+        walls: None, or the `[2]` workspace size when the controller sees the walls
+            (`SimConfig.walls`).
     """
 
     target: jax.Array
@@ -50,6 +52,7 @@ class Scene(NamedTuple):
     offset: jax.Array | None = None
     speed: jax.Array | None = None
     inv_d0: jax.Array | None = None
+    walls: jax.Array | None = None
 
 
 class Aux(NamedTuple):
@@ -57,7 +60,7 @@ class Aux(NamedTuple):
 
     pos: jax.Array  # [2]
     d: jax.Array  # []
-    R: jax.Array  # []
+    R: jax.Array  # [] clearance of the nearest disk (walls never count here: leaving is OUT_OF_BOUNDS)
     eps: jax.Array  # []
 
 
@@ -279,10 +282,11 @@ def _velocity(pos, scene: Scene, controller):
     offset = scene.offset
     if offset is None:
         offset = clearance_offset(scene.radii, scene.mask, scene.robot_radius)
-    g = geometry(pos, scene.target, scene.centers, offset)
+    walls = None if scene.walls is None else (scene.walls, scene.robot_radius)
+    g = geometry(pos, scene.target, scene.centers, offset, walls)
     control = scalarized(_control) if _TUNING["scalarize"] else _control
     eps, d, u = control(controller, g, scene.d_max)
-    obs = Observation(d=d, u=u, R=g.R, w=None, clearance=None, away=None, d_max=None)
+    obs = Observation(d=d, u=u, R=g.R_disk, w=None, clearance=None, away=None, d_max=None)
     if scene.speed is None:
         v = jnp.abs(scene.v0) * (obs.d / scene.d0) ** 2
     else:
