@@ -5,8 +5,8 @@ step, the inputs `(R, phi, theta)` and the turn it applied ("Training the
 Network", Fig. 6). Here the rule-based `TeacherController` plays the person: for
 every step of a teacher rollout a sample keeps
 
-- the paper's inputs `R, phi, theta` and the relative encoding `sin delta, cos delta`
-  (`delta = theta - phi`; `R` is shared),
+- the paper's inputs `R, phi, theta`, the relative encoding `sin delta, cos delta`
+  (`delta = theta - phi`; `R` is shared) and the target distance `d`,
 - ANN1's label `direction` in {-1, 0, +1} (`TeacherController.direction`),
 - ANN2's label `magnitude = |eps| / eps_max` in [0, 1] (`TeacherController.magnitude`),
 - the workspace index `episode` and the step index `step`.
@@ -61,6 +61,7 @@ class Dataset(NamedTuple):
         phi: direction to the nearest obstacle centre, `(-pi, pi]`.
         theta: direction to the target, `(-pi, pi]`.
         sin_delta, cos_delta: `sin` and `cos` of `theta - phi`.
+        d: distance to the target centre (NaN in files written before it was recorded).
         direction: ANN1's label in {-1, 0, +1} (float32).
         magnitude: ANN2's label `|eps| / eps_max` in [0, 1].
         episode: index of the workspace (int32); splits by episode avoid leaks.
@@ -72,6 +73,7 @@ class Dataset(NamedTuple):
     theta: np.ndarray
     sin_delta: np.ndarray
     cos_delta: np.ndarray
+    d: np.ndarray
     direction: np.ndarray
     magnitude: np.ndarray
     episode: np.ndarray
@@ -82,8 +84,10 @@ class Dataset(NamedTuple):
         return int(self.R.shape[0])
 
     def inputs(self, encoding: str = "paper") -> np.ndarray:
-        """`[N, 3]` float32 network inputs in the given encoding."""
+        """`[N, F]` float32 network inputs in the given encoding (`F` its feature count)."""
         names = FEATURE_NAMES[check_encoding(encoding)]
+        if "d" in names and not np.all(np.isfinite(self.d)):
+            raise JaxnavError(f"encoding {encoding!r} needs the target distance d, which this dataset lacks")
         return np.stack([np.asarray(getattr(self, k), np.float32) for k in names], axis=-1)
 
     def take(self, index) -> Dataset:
@@ -96,9 +100,13 @@ class Dataset(NamedTuple):
         return {"right": int(np.sum(d < 0)), "none": int(np.sum(d == 0)), "left": int(np.sum(d > 0))}
 
 
+# The float columns: features and labels (what `features_at` returns).
+LABELLED_FIELDS = Dataset._fields[:8]
+
+
 def empty_dataset() -> Dataset:
     f, i = np.zeros(0, np.float32), np.zeros(0, np.int32)
-    return Dataset(f, f, f, f, f, f, f, i, i)
+    return Dataset(f, f, f, f, f, f, f, f, i, i)
 
 
 def concat(datasets) -> Dataset:
@@ -112,13 +120,14 @@ def concat(datasets) -> Dataset:
 def features_at(pos, ws1, cfg: SimConfig, teacher: TeacherController):
     """Features and teacher labels of one position in one workspace (no batch axis)."""
     start, target, centers, radii, mask, size = ws1
-    obs = observe(pos, target, centers, radii, mask, cfg.robot_radius, cfg.d_max)
+    obs = observe(pos, target, centers, radii, mask, cfg.robot_radius, cfg.d_max, size=size if cfg.walls else None)
     return dict(
         R=obs.R,
         phi=obs.phi,
         theta=obs.theta,
         sin_delta=obs.sin_delta,
         cos_delta=obs.cos_delta,
+        d=obs.d,
         direction=teacher.direction(obs),
         magnitude=teacher.magnitude(obs),
     )
@@ -313,6 +322,8 @@ def save_dataset(path, ds: Dataset, meta: dict | None = None) -> None:
 def load_dataset(path, *, with_meta: bool = False):
     """Loads a dataset saved by `save_dataset` (optionally with its metadata dict)."""
     arrays, meta = load_npz(path, kind=DATASET_KIND)
+    if "d" not in arrays and "R" in arrays:  # written before the target distance was recorded
+        arrays = dict(arrays, d=np.full(np.shape(arrays["R"]), np.nan, np.float32))
     missing = [k for k in Dataset._fields if k not in arrays]
     if missing:
         raise JaxnavError(f"{path}: dataset lacks the fields {missing}")
@@ -320,7 +331,7 @@ def load_dataset(path, *, with_meta: bool = False):
     if len(shapes) != 1 or len(next(iter(shapes))) != 1:
         raise JaxnavError(f"{path}: dataset fields have inconsistent shapes {sorted(shapes)}")
     ds = Dataset(**{k: arrays[k] for k in Dataset._fields})
-    if not all(np.all(np.isfinite(getattr(ds, k))) for k in Dataset._fields[:7]):
+    if not all(np.all(np.isfinite(getattr(ds, k))) for k in LABELLED_FIELDS if k != "d"):
         raise JaxnavError(f"{path}: dataset holds non-finite values")
     return (ds, meta) if with_meta else ds
 

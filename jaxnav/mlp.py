@@ -3,14 +3,17 @@
 ANN1 (tanh hidden and output) gives the turn direction `y1` in (-1, 1), trained
 on the teacher's labels -1 (right), 0 (none), +1 (left); ANN2 (sigmoid hidden and
 output) gives the turn size `y2 = |eps| / eps_max` in (0, 1). Both see the same
-three raw features of the nearest obstacle and the target:
+raw features of the nearest obstacle and the target:
 
 - `"paper"` (default, the paper's inputs): `(R, phi, theta)`, raw angles in
   `(-pi, pi]`. The labels depend on `theta - phi` only, whose wrap at +-pi cuts
   the input square into diagonal bands, so the networks must learn those bands.
 - `"relative"`: `(R, sin delta, cos delta)`, `delta = theta - phi`; continuous,
-  and it needs no `atan2` (the most expensive operation on a CPU, DESIGN.md
-  section 6).
+  and it needs no `atan2` (the most expensive operation on a CPU).
+- `"aware"`: `(R, sin delta, cos delta, d)`, the relative encoding and the
+  distance `d` to the target centre: what the target-aware rule
+  (`TeacherController(target_aware=True)`) uses. With `SimConfig(walls=True)` the
+  nearest obstacle, and so `R` and `delta`, include the walls, in every encoding.
 
 Each network carries its own input scaling (`jaxnav.nn.Net`), so a saved
 controller applies to raw features.
@@ -28,8 +31,12 @@ from jaxnav.errors import JaxnavError
 from jaxnav.nn import Net, net_apply, net_apply_fast
 from jaxnav.observe import Observation
 
-ENCODINGS = ("paper", "relative")
-FEATURE_NAMES = {"paper": ("R", "phi", "theta"), "relative": ("R", "sin_delta", "cos_delta")}
+ENCODINGS = ("paper", "relative", "aware")
+FEATURE_NAMES = {
+    "paper": ("R", "phi", "theta"),
+    "relative": ("R", "sin_delta", "cos_delta"),
+    "aware": ("R", "sin_delta", "cos_delta", "d"),
+}
 
 
 def check_encoding(encoding: str) -> str:
@@ -39,11 +46,13 @@ def check_encoding(encoding: str) -> str:
 
 
 def encode(obs: Observation, encoding: str = "paper") -> jax.Array:
-    """The `[3]` network input of one observation."""
+    """The `[F]` network input of one observation (`F = len(FEATURE_NAMES[encoding])`)."""
     if encoding == "paper":
         return jnp.stack([obs.R, obs.phi, obs.theta])
     if encoding == "relative":
         return jnp.stack([obs.R, obs.sin_delta, obs.cos_delta])
+    if encoding == "aware":
+        return jnp.stack([obs.R, obs.sin_delta, obs.cos_delta, obs.d])
     raise JaxnavError(f"encoding: unknown {encoding!r}, expected one of {list(ENCODINGS)}")
 
 
@@ -61,12 +70,13 @@ class MLPController:
     encoding, the activations and the two switches are static.
 
     Attributes:
-        ann1: direction network (`Net`), 3 inputs, 1 output.
-        ann2: angle network (`Net`), 3 inputs, 1 output.
+        ann1: direction network (`Net`), one input per feature of the encoding, 1 output.
+        ann2: angle network (`Net`), likewise.
         eps_max: turn scale, radians: `eps = y1 * y2 * eps_max`, clipped to `[-pi/2, pi/2]`
             (Theorem 1's condition). Imitation sets `pi/2`; since `|y1 y2| < 1`, fine-tuning
             may raise it a little to let the largest turn reach `pi/2`.
-        encoding: "paper" `(R, phi, theta)` or "relative" `(R, sin delta, cos delta)`.
+        encoding: "paper" `(R, phi, theta)`, "relative" `(R, sin delta, cos delta)` or
+            "aware" `(R, sin delta, cos delta, d)`.
         round_direction: round `y1` to {-1, 0, +1} (an evaluation option; the
             gradient through `y1` is then zero).
         act1: (hidden, output) activations of ANN1, default tanh, tanh.
@@ -88,7 +98,7 @@ class MLPController:
     fast: bool = _static(True)
 
     def features(self, obs: Observation) -> jax.Array:
-        """The raw `[3]` input of both networks."""
+        """The raw `[F]` input of both networks."""
         return encode(obs, self.encoding)
 
     def outputs(self, obs: Observation) -> tuple[jax.Array, jax.Array]:

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.errors import JaxnavError
-from jaxnav.mlp import MLPController, check_encoding
+from jaxnav.mlp import FEATURE_NAMES, MLPController, check_encoding
 from jaxnav.nn import Net
 
 META_KEY = "__meta__"
@@ -240,9 +240,13 @@ def load_mlp(path, *, expect: dict | MLPController | None = None, round_directio
         raise JaxnavError(f"{path}: {e}") from None
     ann1, act1 = _read_net(path, arrays, "ann1", arch["ann1"])
     ann2, act2 = _read_net(path, arrays, "ann2", arch["ann2"])
+    n_in = len(FEATURE_NAMES[encoding])
     for name, net in (("ann1", ann1), ("ann2", ann2)):
-        if net.sizes[0] != 3 or net.sizes[-1] != 1:
-            raise JaxnavError(f"{path}: {name} must map 3 inputs to 1 output, has sizes {list(net.sizes)}")
+        if net.sizes[0] != n_in or net.sizes[-1] != 1:
+            raise JaxnavError(
+                f"{path}: {name} must map {n_in} inputs (encoding {encoding!r}) to 1 output, "
+                f"has sizes {list(net.sizes)}"
+            )
     if "eps_max" not in arrays or arrays["eps_max"].shape != ():
         raise JaxnavError(f"{path}: missing scalar 'eps_max'")
     ctl = MLPController(

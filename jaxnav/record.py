@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxnav.config import SimConfig
 from jaxnav.controllers import TeacherController
-from jaxnav.data import Dataset, empty_dataset, features_at, save_dataset
+from jaxnav.data import LABELLED_FIELDS, Dataset, empty_dataset, features_at, save_dataset
 from jaxnav.errors import JaxnavError
 from jaxnav.observe import observe
 from jaxnav.solver import RK4, rk_step
@@ -166,7 +166,7 @@ class SliderRecorder:
     def _finish_episode(self, status: str) -> None:
         self.results.append(status)
         if self._rows and (status == "reached" or self.keep_failed):
-            cols = {k: np.asarray([r[k] for r in self._rows], np.float32) for k in Dataset._fields[:7]}
+            cols = {k: np.asarray([r[k] for r in self._rows], np.float32) for k in LABELLED_FIELDS}
             n = len(self._rows)
             self._kept.append(
                 Dataset(

@@ -127,6 +127,7 @@ class TrainConfig:
 FIXED_RANGES = {
     "paper": ((0.0, 30.0), (-math.pi, math.pi), (-math.pi, math.pi)),
     "relative": ((0.0, 30.0), (-1.0, 1.0), (-1.0, 1.0)),
+    "aware": ((0.0, 30.0), (-1.0, 1.0), (-1.0, 1.0), (0.0, 40.0)),
 }
 
 
@@ -726,7 +727,7 @@ def train_controller(
             parts (`config.val_fraction`) unless `val` is given.
         width: hidden width of ANN1 (and of ANN2 unless `width2`).
         width2: hidden width of ANN2.
-        encoding: "paper" or "relative".
+        encoding: one of `jaxnav.mlp.ENCODINGS` ("paper", "relative", "aware").
         eps_max: the controller's largest turn (the `eps_max` the labels were made with).
         config: a `TrainConfig`.
         val: an explicit validation set.
