@@ -57,7 +57,7 @@ except ImportError:  # pragma: no cover - only while that module is missing
     cli_nn = None
 
 PROG = "jaxnav"
-CONTROLLERS = ("teacher", "apf", "mlp")
+CONTROLLERS = ("teacher", "teacher-aware", "apf", "mlp")
 ROBOTS = ("point", "arm")
 _SIM = SimConfig()
 _WS = WorkspaceConfig()
@@ -225,7 +225,8 @@ def load_params(path):
 def make_controller(args, name: str | None = None):
     """The controller called `name` (default `args.controller`), configured from `args`.
 
-    `teacher` and `apf` take `--eps-max`; `mlp` loads `--params FILE` (and takes
+    `teacher` (the paper's rules), `teacher-aware` (`TeacherController(target_aware=True)`:
+    no turn for an obstacle beyond the target) and `apf` take `--eps-max`; `mlp` loads `--params FILE` (and takes
     `--eps-max` too, overriding the saved one). A new controller is one more branch here
     and one more name in `CONTROLLERS`.
     """
@@ -233,6 +234,8 @@ def make_controller(args, name: str | None = None):
     eps = {} if getattr(args, "eps_max", None) is None else dict(eps_max=args.eps_max)
     if name == "teacher":
         return TeacherController(**eps)
+    if name == "teacher-aware":
+        return TeacherController(target_aware=True, **eps)
     if name == "apf":
         return APFController(**eps)
     if name == "mlp":
@@ -274,6 +277,7 @@ def make_sim_config(args, steps: int | None = None, save_every: int = 0) -> SimC
         robot_radius=args.robot_radius,
         target_radius=args.target_radius,
         save_every=save_every,
+        walls=bool(args.walls),
     )
     cfg.validate()
     return cfg
@@ -415,6 +419,11 @@ def _add_sim_args(p, *, grid: bool = False, steps: bool = True) -> None:
         default=_SIM.target_radius,
         metavar="RT",
         help=f"target radius rT (default {_SIM.target_radius:g})",
+    )
+    g.add_argument(
+        "--walls",
+        action="store_true",
+        help="the controller sees the four walls as obstacles (SimConfig.walls; default off, the paper's rules)",
     )
 
 
@@ -991,6 +1000,7 @@ def _cmd_sweep(args) -> int:
         robot_radius=args.robot_radius,
         target_radius=args.target_radius,
         save_every=0,
+        walls=bool(args.walls),
     )
     base.validate()
     wbase = WorkspaceConfig(robot_radius=args.robot_radius, target_radius=args.target_radius)
@@ -1256,6 +1266,7 @@ def _cmd_finetune(args) -> int:
         robot_radius=args.robot_radius,
         target_radius=args.target_radius,
         save_every=0,
+        walls=bool(args.walls),
     )
     cfg.validate()
     wcfg = make_workspace_config(args)

@@ -88,13 +88,21 @@ def _add_sim(p) -> None:
     g.add_argument("--robot-radius", type=float, default=0.25, help="robot radius rt (default 0.25)")
     g.add_argument("--target-radius", type=_positive_float, default=1.0, help="target radius rT (default 1)")
     g.add_argument("--obstacles", type=_positive_int, default=8, help="obstacles per workspace (default 8)")
+    g.add_argument(
+        "--walls", action="store_true", help="the controller sees the workspace walls as obstacles (SimConfig.walls)"
+    )
 
 
 def _sim_config(args):
     from jaxnav.config import SimConfig
 
     cfg = SimConfig(
-        dt=args.dt, v0=args.v0, d_max=args.d_max, robot_radius=args.robot_radius, target_radius=args.target_radius
+        dt=args.dt,
+        v0=args.v0,
+        d_max=args.d_max,
+        robot_radius=args.robot_radius,
+        target_radius=args.target_radius,
+        walls=bool(getattr(args, "walls", False)),
     )
     cfg.validate()
     return cfg
@@ -182,6 +190,7 @@ def cmd_teach(args) -> int:
         robot_radius=args.robot_radius,
         target_radius=args.target_radius,
         obstacles=args.obstacles,
+        walls=bool(args.walls),
     )
     save_dataset(args.out, ds, meta)
     _say(

@@ -235,17 +235,20 @@ def finetune(
     pool=None,
     pool_fraction: float = 0.5,
     reference=None,
+    select: str = "collisions",
     progress: bool = True,
 ):
     """Optimises a controller's parameters through differentiable rollouts.
 
     The smooth loss is only a proxy for the statuses; with `val` given, the
     controller is evaluated (true statuses, `jaxnav.evaluate`) on those validation
-    workspaces before training and every `val_every` iterations. Returned is the
-    iterate with the fewest collisions (summed over the validation sets) among
-    those whose success rate is on no set below the starting controller's; the
-    starting controller itself if none qualifies. Keep the validation workspaces
-    apart from any set the result is reported on.
+    workspaces before training and every `val_every` iterations. With `select =
+    "collisions"` returned is the iterate with the fewest collisions (summed over
+    the validation sets) among those whose success rate is on no set below the
+    starting controller's; the starting controller itself if none qualifies. With
+    `select = "failures"`, the iterate with the most successes summed over the sets
+    (every failure counts: collisions, exits, timeouts). Keep the validation
+    workspaces apart from any set the result is reported on.
 
     Args:
         controller: the starting controller, e.g. an imitation-trained `MLPController`.
@@ -270,6 +273,7 @@ def finetune(
         pool_fraction: share of each batch taken from `pool`, in `[0, 1]`.
         reference: the anchor term's controller (`fc.w_anchor > 0`): by default the
             starting controller; `TeacherController()` for on-policy imitation.
+        select: the model-selection rule with `val`, "collisions" or "failures" (above).
         progress: print a line every few iterations to stderr.
 
     The optimiser step is compiled once per setting (`cfg`, `fc` but for `iterations`,
@@ -287,6 +291,8 @@ def finetune(
     fc = fc or FinetuneConfig()
     fc.check()
     cfg.validate()
+    if select not in SELECT_CHOICES:
+        raise JaxnavError(f"select: one of {', '.join(SELECT_CHOICES)}, got {select!r}")
     labels = jax.tree.map(lambda m: "train" if m else "freeze", (trainable or default_trainable)(controller))
     opt = _optimizer(fc, labels)
     # Strongly typed array leaves, so the first update does not change the signature and recompile.
@@ -346,7 +352,7 @@ def finetune(
             )
         if best is not None and ((it + 1) % val_every == 0 or it == fc.iterations - 1):
             res = _validate(controller, val, robot, history, it + 1, progress)
-            if _better(res, best[0], start):
+            if _better(res, best[0], start, select):
                 best = (res, controller)
                 history["best_iteration"] = it + 1
     if best is not None:
@@ -408,10 +414,16 @@ def _validate(controller, val, robot, history, iteration, progress) -> tuple:
     return succ, coll
 
 
-def _better(res, best, start) -> bool:
-    """Selection rule: success on no validation set below the starting controller's, then
-    fewer collisions in total, then more successes in total."""
+SELECT_CHOICES = ("collisions", "failures")
+
+
+def _better(res, best, start, select: str = "collisions") -> bool:
+    """Selection rule. "collisions": success on no validation set below the starting
+    controller's, then fewer collisions in total, then more successes in total.
+    "failures": more successes in total, then fewer collisions in total."""
     succ, coll = res
+    if select == "failures":
+        return (-sum(succ), sum(coll)) < (-sum(best[0]), sum(best[1]))
     if any(s_ < s0 for s_, s0 in zip(succ, start[0])):
         return False
     return (sum(coll), -sum(succ)) < (sum(best[1]), -sum(best[0]))
