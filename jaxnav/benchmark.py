@@ -213,9 +213,12 @@ def _mlp_controller(encoding: str, width: int = 10, seed: int = 0):
         from jaxnav.nn import init_mlp, make_net
     except ImportError:
         return None
+    from jaxnav.mlp import FEATURE_NAMES
+
+    n_in = len(FEATURE_NAMES[encoding])
     k1, k2 = jax.random.split(jax.random.key(seed))
     return MLPController(
-        ann1=make_net(init_mlp(k1, (3, width, 1))), ann2=make_net(init_mlp(k2, (3, width, 1))), encoding=encoding
+        ann1=make_net(init_mlp(k1, (n_in, width, 1))), ann2=make_net(init_mlp(k2, (n_in, width, 1))), encoding=encoding
     )
 
 
@@ -299,6 +302,11 @@ def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
     variants = [
         ("teacher_rollout", lambda: _rollout_fn(ws, TeacherController(), cfg)),
         ("teacher_final_batch", lambda: _final_fn(ws, TeacherController(), cfg)),
+        # The improved rules: the walls seen as obstacles and no turn for an obstacle beyond the target.
+        (
+            "teacher_aware_walls_rollout",
+            lambda: _rollout_fn(ws, TeacherController(target_aware=True), cfg.replace(walls=True)),
+        ),
         ("apf_rollout", lambda: _rollout_fn(ws, APFController(), cfg)),
         ("arm_teacher_rollout", lambda: _rollout_fn(ws_arm, TeacherController(), cfg, arm)),
     ]
@@ -309,6 +317,9 @@ def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
             if enc == "relative":  # the plain network formulas (`fast=False`): what the fast path brings
                 plain = ctl.replace(fast=False)
                 variants.append(("mlp10_relative_plain_rollout", lambda c=plain: _rollout_fn(ws, c, cfg)))
+    aware = _mlp_controller("aware")
+    if aware is not None:  # the fine-tuning study's encoding, with the walls it is tuned with
+        variants.append(("mlp10_aware_walls_rollout", lambda: _rollout_fn(ws, aware, cfg.replace(walls=True))))
     if len(jax.local_devices()) > 1:  # what the batch split over the devices brings
         variants.append(("teacher_rollout_one_device", lambda: _one_device(ws, TeacherController(), cfg)))
     for name, make in variants:
@@ -327,6 +338,11 @@ def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
     table = _summarise(times, work, "numpy_teacher")
     for name, c in compile_s.items():
         table[name]["compile"] = c
+    # What the improved rules cost, per alternating repeat against the same-shaped plain variant.
+    for name, plain in (("teacher_aware_walls_rollout", "teacher_rollout"), ("mlp10_aware_walls_rollout", None)):
+        if name in times and (plain or "mlp10_relative_rollout") in times:
+            ref = plain or "mlp10_relative_rollout"
+            table[name]["speed_vs_" + ref] = _stats([b / a for a, b in zip(times[name]["wall"], times[ref]["wall"])])
     # Same workspaces, same step: the NumPy and JAX teachers agree on the statuses.
     jax_status = np.asarray(fns["teacher_rollout"]()["status"])
     np_out = numpy_teacher_run(ws_np, cfg.replace(steps=steps), steps)
