@@ -1,7 +1,7 @@
 """Cheap float32 approximations of the transcendentals on the hot path.
 
 XLA's CPU `sin`, `cos` and `atan2` are scalar library calls (about 0.45 and 0.11
-G elements/s on the 2-core CPU of DESIGN.md section 6), while multiplies and adds
+G elements/s on a 2-core CPU), while multiplies and adds
 vectorise. The functions here replace them by short polynomials made of
 elementwise arithmetic only, so they fuse into the surrounding XLA loop and run
 at the speed of the loop. `tanh` vectorises in XLA too, but its float32 rational

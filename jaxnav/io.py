@@ -1,4 +1,4 @@
-"""Result files, written atomically (DESIGN.md section 5).
+"""Result files, written atomically (a temporary file, then a rename).
 
 Every writer here goes through `atomic_write`: the data is written to a hidden
 temporary file in the target's directory, flushed and fsync'ed, then moved over

@@ -1,4 +1,4 @@
-"""Per-episode metrics and the batch summary of DESIGN.md section 3 (host side, NumPy)."""
+"""Per-episode metrics and the batch summary (host side, NumPy)."""
 
 from __future__ import annotations
 
@@ -175,7 +175,7 @@ class Summary:
 
 
 def summarize(episodes: Episodes, lyapunov_tol: float = LYAPUNOV_TOL) -> Summary:
-    """Builds the `Summary` of DESIGN.md section 3 from per-episode arrays."""
+    """Builds the `Summary` from per-episode arrays."""
     status = episodes.status
     n = int(status.size)
     fields = {}

@@ -4,7 +4,7 @@ Everything here is written for one robot position (no batch axis). Angles are
 kept as unit vectors; the paper's raw angles `theta` and `phi` are properties
 that compute `atan2` only when a controller asks for them (with the vectorising
 float32 polynomial of `jaxnav.fastmath`: XLA's own `atan2` is the most
-expensive operation in a step on a CPU, DESIGN.md section 6).
+expensive operation in a step on a CPU).
 
 The nearest obstacle is found by one variadic reduction over the obstacle axis
 that carries the clearance and the centre offset of the best obstacle so far,

@@ -11,7 +11,7 @@ centre, and magnitude `|eps| / eps_max`).
 
 Turn convention: `eps > 0` turns left (counter-clockwise). The paper's slider
 text says moving the slider right *increases* eps and turns right, which
-contradicts its own sign of eps (DESIGN.md section 2). Here the slider reads
+contradicts its own sign of eps (y axis up). Here the slider reads
 as it looks: right = turn right = `eps < 0`, left = turn left = `eps > 0`; the
 slider's value is the right-turn amount `s` in [-1, 1] and `eps = -s * eps_max`.
 

@@ -1,4 +1,4 @@
-"""Episode outcomes (DESIGN.md section 3)."""
+"""Episode outcomes."""
 
 import enum
 

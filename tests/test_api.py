@@ -1,4 +1,4 @@
-"""The public facade: every name DESIGN.md section 4 and the README use is importable from `jaxnav`."""
+"""The public facade: every name the README and the docs use is importable from `jaxnav`."""
 
 import jaxnav
 

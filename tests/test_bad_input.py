@@ -1,4 +1,4 @@
-"""Bad input (DESIGN.md section 5): a JaxnavError naming the field and, for batches,
+"""Bad input: a JaxnavError naming the field and, for batches,
 the first offending index, raised on the host before anything is traced."""
 
 from __future__ import annotations

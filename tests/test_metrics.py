@@ -1,4 +1,4 @@
-"""The batch summary of DESIGN.md section 3: Wilson intervals, rates, medians, JSON."""
+"""The batch summary: Wilson intervals, rates, medians, JSON."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from jaxnav.metrics import Episodes, summarize
 S = jaxnav.Status
 Z95 = 1.959963984540054
 
-# DESIGN.md section 3, the fields every summary reports.
+# The fields every summary reports.
 REQUIRED_FIELDS = {
     "n",
     "success_rate",

@@ -106,7 +106,7 @@ def test_literal_rule3_turns_into_the_obstacle(scen_ws, cfg, teacher):
 
 
 def test_lyapunov_never_rises_while_eps_is_at_most_half_pi(scen_ws, cfg, teacher):
-    """DESIGN.md section 1: L = v^2/2 is non-increasing exactly while |eps| <= pi/2."""
+    """L = v^2/2 is non-increasing exactly while |eps| <= pi/2."""
     assert np.all(np.asarray(teacher.max_abs_eps) <= math.pi / 2 + 1e-6)
     assert np.all(np.asarray(teacher.max_lyapunov_rise) <= LYAPUNOV_TOL)
     # Turning by more than pi/2 can walk away from the target: L rises (same compilation).
@@ -142,7 +142,7 @@ def _literal_vs_corrected(n, seed):
 
 
 def test_literal_rule3_collides_far_more_often():
-    """8 random disks in 30 x 25 (DESIGN.md section 2): the literal rule collides much more often."""
+    """8 random disks in 30 x 25: the literal rule collides much more often."""
     corrected, literal = _literal_vs_corrected(256, 11)
     assert literal.collision_rate >= 0.08
     assert literal.collision_rate >= 4 * corrected.collision_rate
