@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 import jaxnav
 from jaxnav import data
 from jaxnav.distributed import set_cpu_devices
-from jaxnav.finetune import FinetuneConfig, finetune
+from jaxnav.finetune import TUNE_CHOICES, FinetuneConfig, finetune, tune_mask
 from jaxnav.io import atomic_write, save_figure, write_json
 from jaxnav.netfile import load_mlp, save_mlp
 from jaxnav.suites import SUITES, evaluate_suite, sample_suite
@@ -73,6 +73,14 @@ def train_pool(key, per_suite: int, suites) -> jaxnav.Workspace:
     pool = jaxnav.Workspace(*(jnp.concatenate(cols) for cols in zip(*parts)))
     order = np.asarray(jax.random.permutation(jax.random.fold_in(key, 1), pool.batch_size))
     return jaxnav.Workspace(*(np.asarray(a)[order] for a in pool))
+
+
+def hard_pool(controller, pool: jaxnav.Workspace, cfg: jaxnav.SimConfig, clearance: float):
+    """The pool's worlds where `controller` fails or passes within `clearance` of a disk, within `cfg.steps`."""
+    arrays = jaxnav.evaluate_arrays(pool, controller, cfg.replace(save_every=0))
+    status, clear = np.asarray(arrays["status"]), np.asarray(arrays["min_clearance"])
+    keep = ((status != jaxnav.Status.REACHED) & (status != jaxnav.Status.TIMEOUT)) | (clear < clearance)
+    return jaxnav.Workspace(*(np.asarray(a)[keep] for a in pool)), int(keep.sum())
 
 
 def val_sets(key, n: int, suites, walls_cfg: jaxnav.SimConfig) -> list:
@@ -126,6 +134,16 @@ def main(argv=None) -> int:
     p.add_argument("--w-progress", type=float, default=FinetuneConfig.w_progress)
     p.add_argument("--w-time", type=float, default=FinetuneConfig.w_time)
     p.add_argument("--w-clearance", type=float, default=FinetuneConfig.w_clearance)
+    p.add_argument("--barrier", choices=("mean", "min"), default=FinetuneConfig.barrier)
+    p.add_argument("--tune", choices=TUNE_CHOICES, default="weights", help="what to tune (jaxnav.finetune.tune_mask)")
+    p.add_argument(
+        "--hard-fraction",
+        type=float,
+        default=0.0,
+        help="share of each batch from the pool's hard cases (worlds where the start fails or passes within "
+        "--hard-clearance of a disk in the training horizon, walls on); the rest from the whole pool",
+    )
+    p.add_argument("--hard-clearance", type=float, default=0.1)
     p.add_argument("--val-n", type=int, default=512, help="val-split worlds per suite for model selection")
     p.add_argument("--val-every", type=int, default=20)
     p.add_argument("--eval-n", type=int, default=10_000, help="test-split worlds per suite")
@@ -165,8 +183,9 @@ def main(argv=None) -> int:
         w_progress=a.w_progress,
         w_time=a.w_time,
         w_clearance=a.w_clearance,
+        barrier=a.barrier,
     )
-    history, t_tune = {}, 0.0
+    history, t_tune, n_hard = {}, 0.0, None
     if a.tuned:
         tuned, _ = load_mlp(a.tuned)
     else:
@@ -174,6 +193,15 @@ def main(argv=None) -> int:
         val = val_sets(k_val, a.val_n, suites, walls_cfg)
         train_cfg = walls_cfg.replace(target_radius=a.target_radius)
         wcfg = jaxnav.WorkspaceConfig(n_obstacles=(pool.max_obstacles, pool.max_obstacles))
+        batch_pool, fraction = pool, 1.0
+        if a.hard_fraction > 0:
+            # Hard cases of the train split come through `finetune`'s pool, the rest of each
+            # batch fresh from the default sampler with 8 to K obstacles.
+            wcfg = jaxnav.WorkspaceConfig(n_obstacles=(8, pool.max_obstacles))
+            hard, n_hard = hard_pool(start, pool, train_cfg.replace(steps=fc.steps), a.hard_clearance)
+            log(f"hard cases: {n_hard:,} of {pool.batch_size:,} train-split worlds")
+            batch_pool = hard
+            fraction = a.hard_fraction
         log(
             f"fine-tuning: {fc.iterations} iterations x {fc.batch} train-split worlds ({pool.batch_size:,} in the "
             f"pool, {len(suites)} suites) x {fc.steps} steps, walls on, rT {a.target_radius:g}"
@@ -187,8 +215,9 @@ def main(argv=None) -> int:
             fc=fc,
             val=val,
             val_every=a.val_every,
-            pool=pool,
-            pool_fraction=1.0,
+            pool=batch_pool,
+            pool_fraction=fraction,
+            trainable=tune_mask(a.tune),
             select="failures",
         )
         t_tune = time.perf_counter() - t1
@@ -256,6 +285,9 @@ def main(argv=None) -> int:
             "finetune": dataclasses.asdict(fc),
             "train_target_radius": a.target_radius,
             "pool_per_suite": a.pool_per_suite,
+            "tune": a.tune,
+            "hard_fraction": a.hard_fraction,
+            "hard_cases": n_hard,
             "val_n": a.val_n,
             "val_every": a.val_every,
             "eval_n": a.eval_n,
