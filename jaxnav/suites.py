@@ -626,10 +626,6 @@ def paired_sign_test(status_a, status_b) -> SignTest:
 # ----------------------------------------------------------------------------- evaluation
 
 
-def _has_walls_field() -> bool:
-    return "walls" in {f.name for f in dataclasses.fields(SimConfig)}
-
-
 def check_entries(entries: Mapping) -> dict:
     """`entries` as `{label: (controller, walls)}`, checked.
 
@@ -646,8 +642,6 @@ def check_entries(entries: Mapping) -> dict:
         ctl, walls = entry if isinstance(entry, tuple) else (entry, False)
         if not isinstance(walls, (bool, np.bool_)):
             raise JaxnavError(f"entries[{label!r}]: walls must be True or False, got {walls!r}")
-        if walls and not _has_walls_field():
-            raise JaxnavError(f"entries[{label!r}]: this jaxnav's SimConfig has no walls option")
         out[label] = (ctl, bool(walls))
     return out
 
@@ -801,7 +795,7 @@ def evaluate_suite(
 
     Raises:
         JaxnavError: for unknown suites or a bad split, `n < 1`, a bad horizon
-            factor, malformed entries, or walls requested from a SimConfig without them.
+            factor, malformed entries.
     """
     from jaxnav.evaluate import Progress, evaluate
 
@@ -835,9 +829,7 @@ def evaluate_suite(
         )
         statuses[s.name] = {}
         for label, (ctl, walls) in entries.items():
-            cfg = cfg0.replace(steps=steps, save_every=0)
-            if _has_walls_field():
-                cfg = cfg.replace(walls=walls)
+            cfg = cfg0.replace(steps=steps, save_every=0, walls=walls)
             t1 = time.perf_counter()
             prog = Progress(f"suite: {s.name} / {label}", stream) if progress else None
             summary = evaluate(ws, ctl, cfg, chunk_size=chunk_size, progress=prog)
