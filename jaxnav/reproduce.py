@@ -4,14 +4,20 @@
 and a large one), trains ANN1 and ANN2, evaluates the teacher, the MLP and APF
 on fresh workspaces for the point mass and the RP arm, draws the paper's Fig. 7
 and Fig. 9 style scenarios, checks Lemma 1, Claims 1-3 and Theorem 1
-numerically, and writes `DIR/report.md`, `DIR/results.json`, CSV tables and PNG
-figures. Every number in `results.json` is a function of the seed alone
-(timings are kept apart, in `timings.json`), so a rerun reproduces it exactly.
+numerically, shows where the paper's rules fail (a stall before a target near
+an obstacle, Theorem 1's monotonicity and convergence rated apart, and the
+hard-world suites of `jaxnav.suites`), and writes `DIR/report.md`,
+`DIR/results.json`, CSV tables and PNG figures. Every number in `results.json`
+is a function of the seed and of the fine-tuned network shipped in the package
+(`FINETUNED_NETWORK`) alone (timings are kept apart, in `timings.json`), so a
+rerun reproduces it exactly.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import importlib.resources
 import math
 import sys
 import threading
@@ -29,9 +35,12 @@ from jaxnav.config import SimConfig, horizon_steps
 from jaxnav.controllers import APFController, StraightController, TeacherController
 from jaxnav.evaluate import evaluate
 from jaxnav.io import save_figure, write_csv, write_json
-from jaxnav.metrics import Summary
-from jaxnav.netfile import save_mlp
+from jaxnav.metrics import LYAPUNOV_TOL, Summary
+from jaxnav.netfile import load_mlp, save_mlp
 from jaxnav.robots import RPArm
+from jaxnav.scenarios import STALL, stall_world
+from jaxnav.status import Status
+from jaxnav.suites import SUITES, SuiteResult, evaluate_suite, get_suite, sample_suite, sign_test_table, suite_table
 from jaxnav.train import TrainConfig, evaluate_networks, history_rows, plot_history, save_history, train_controller
 from jaxnav.workspace import WorkspaceConfig, make_workspaces, sample_workspaces
 
@@ -49,6 +58,9 @@ class Preset:
     horizon_factor: float  # evaluation horizon in units of the slowest obstacle-free t*
     n_claims: int  # obstacle-free episodes for the claims
     paper_epochs: int  # epochs for the networks trained on the paper's ten workspaces
+    n_suite: int  # test-split worlds per suite in "Where the paper's rules fail"
+    suites: tuple[str, ...]  # the suites of that section, names from `jaxnav.suites.SUITES`
+    suite_paper10: bool  # the suite table also runs the MLP trained on the paper's ten workspaces
 
 
 PRESETS = {
@@ -62,6 +74,9 @@ PRESETS = {
         horizon_factor=1.5,
         n_claims=64,
         paper_epochs=60,
+        n_suite=128,
+        suites=("near-target",),
+        suite_paper10=False,
     ),
     "default": Preset(
         n_eval=10_000,
@@ -73,6 +88,9 @@ PRESETS = {
         horizon_factor=1.5,
         n_claims=256,
         paper_epochs=300,
+        n_suite=256,
+        suites=("near-target",),
+        suite_paper10=False,
     ),
     "full": Preset(
         n_eval=100_000,
@@ -84,6 +102,9 @@ PRESETS = {
         horizon_factor=3.0,
         n_claims=1024,
         paper_epochs=300,
+        n_suite=10_000,
+        suites=tuple(SUITES),
+        suite_paper10=True,
     ),
 }
 
@@ -264,7 +285,8 @@ def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
     ct = np.asarray(ro.times, np.float64)
     live = np.asarray(ro.time)[:, None] > ct[None, 1:]
     rise = np.diff(L, axis=1) / L[:, :1]
-    theorem1_rate = float(np.mean(np.all(np.where(live, rise <= 1e-6, True), axis=1)))
+    theorem1_rate = float(np.mean(np.all(np.where(live, rise <= LYAPUNOV_TOL, True), axis=1)))
+    theorem1_reached = float(np.mean(np.asarray(ro.status) == Status.REACHED))
     # dL/dt = grad L . f along the vector field (exact, by jvp) against the two closed forms.
     j = int(np.argmax(np.asarray(ro.max_abs_eps)))
     dl_exact, eps_j = _lyapunov_rate(clutter[j], cfg, ro.positions[j])
@@ -333,6 +355,7 @@ def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
         "theorem1_lyapunov_with_obstacles": {
             "held": theorem1_rate > 0.99 and err_with < 1e-4,
             "monotone_rate": theorem1_rate,
+            "reached_rate": theorem1_reached,
             "max_rel_error_with_cos_eps": err_with,
             "median_rel_error_paper_formula_while_turning": err_without,
         },
@@ -340,6 +363,307 @@ def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
     for k, v in claims.items():
         log(f"{k}: {'held' if v['held'] else 'NOT held'}")
     return claims
+
+
+# ----------------------------------------------------------------------------- where the paper's rules fail
+
+FINETUNED_NETWORK = "networks/mlp_aware_finetuned.npz"
+"""The fine-tuned MLP shipped in the package (relative to `jaxnav/`): aware encoding, run with walls on.
+
+Made by `experiments/finetune_walls.py`: imitation of the paper teacher, then
+fine-tuning through rollouts with walls on the suites' train split, selected on
+their val split."""
+
+SUITE_HORIZON = 2.0
+"""Horizon of the suite evaluations, in multiples of the slowest obstacle-free `t*` of a suite's worlds."""
+
+SUITE_BASE = SimConfig(save_every=64)
+"""The base settings of the suite evaluations: `SimConfig()`'s, with the horizon rounded up to a multiple of 64
+steps (`horizon_steps` rounds to `save_every`; the evaluation itself saves nothing). 64 is the evaluation's
+early-exit block, so the RK4 step is compiled once, for the blocks, and not a second time for a remainder loop."""
+
+STALL_LABELS = {"paper teacher": TeacherController(), "target-aware teacher": TeacherController(target_aware=True)}
+"""The controllers run on the stall world (walls off: the path stays 10 or more from every wall)."""
+
+
+def finetuned_network_path():
+    """The shipped network file `FINETUNED_NETWORK`, as a `Traversable` of the installed package."""
+    return importlib.resources.files("jaxnav") / FINETUNED_NETWORK
+
+
+def finetuned_mlp():
+    """The shipped fine-tuned MLP and its file's SHA-256.
+
+    Returns:
+        `(controller, sha256)`: an `MLPController` with the "aware" encoding
+        `(R, sin delta, cos delta, d)`, meant to run with `SimConfig(walls=True)`,
+        and the hex digest of the file (recorded in `results.json`).
+    """
+    res = finetuned_network_path()
+    with importlib.resources.as_file(res) as path:
+        ctl = load_mlp(path)[0]
+        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return ctl, digest
+
+
+def suite_entries(learned: dict, tuned) -> dict:
+    """`{label: (controller, walls)}` of the suite table, in table order.
+
+    Args:
+        learned: `{label: MLPController}`, the networks reproduce trains (run with walls off).
+        tuned: the fine-tuned MLP (`finetuned_mlp()[0]`, run with walls on).
+    """
+    return {
+        "paper teacher": (TeacherController(), False),
+        "improved teacher": (TeacherController(target_aware=True), True),
+        **{label: (ctl, False) for label, ctl in learned.items()},
+        "mlp fine-tuned (aware)": (tuned, True),
+        "apf": (APFController(), False),
+    }
+
+
+def stall_rollouts(log=None) -> tuple:
+    """The `STALL` world run by the paper's and the target-aware rules.
+
+    Returns:
+        `(ws, cfg, outs, facts)`: the world (`B = 1`), its `SimConfig` (positions
+        saved every 10 steps), `{label: RolloutOutput}` for `STALL_LABELS` and the
+        JSON-ready facts per label: status, time (s), final distance to the target
+        centre, largest rise of `L` relative to `L(0)`, largest `|eps|` (rad) and the
+        final `L = v^2/2` with `v = |v0| d^2 / d0^2`; also `L` on the target boundary `d = rT`.
+    """
+    if log is not None:
+        log.stage("stall world: paper and target-aware rules")
+    ws, cfg = stall_world()
+    outs = {label: jax.block_until_ready(jaxnav.rollout(ws, ctl, cfg)) for label, ctl in STALL_LABELS.items()}
+    d0 = float(np.linalg.norm(np.asarray(ws.target[0]) - np.asarray(ws.start[0])))
+    v_edge = abs(float(cfg.v0)) * (float(cfg.target_radius) / d0) ** 2
+    facts = {"world": {k: v for k, v in STALL.items() if k != "caption"}, "steps": cfg.steps, "dt": cfg.dt}
+    facts["lyapunov_at_target_boundary"] = 0.5 * v_edge**2
+    for label, o in outs.items():
+        d_end = float(o.final_distance[0])
+        facts[label] = {
+            "status": Status(int(o.status[0])).name,
+            "time": float(o.time[0]),
+            "final_distance": d_end,
+            "max_lyapunov_rise": float(o.max_lyapunov_rise[0]),
+            "max_abs_eps": float(o.max_abs_eps[0]),
+            "final_lyapunov": 0.5 * (abs(float(cfg.v0)) * (d_end / d0) ** 2) ** 2,
+        }
+    if log is not None:
+        for label in outs:
+            log(f"{label}: {facts[label]['status']} at d = {facts[label]['final_distance']:.3f}")
+        log.stage("")
+    return ws, cfg, outs, facts
+
+
+def suite_part(label: str, entry: tuple, key, suites, n: int, log=None) -> tuple:
+    """One controller on the test split of `suites`: `evaluate_suite` and Theorem 1's two rates.
+
+    The suite table comes from `evaluate_suite` (`n` worlds per suite, horizon
+    `SUITE_HORIZON`, settings `SUITE_BASE`). Theorem 1 is then rated on the same worlds under the same
+    settings (the same compiled program, so only the run is repeated; the statuses
+    must agree): "L non-increasing" is the share of finite episodes whose largest
+    rise of `L = v^2/2` between steps is at most `LYAPUNOV_TOL` of `L(0)`, "L -> 0"
+    the share that REACHED, "stalled" the share with `L` non-increasing that ended
+    in TIMEOUT.
+
+    Args:
+        label: the controller's label.
+        entry: `(controller, walls)`.
+        key: the key of the suite worlds.
+        suites: suite names.
+        n: worlds per suite.
+        log: a `_Log` lane, or None.
+
+    Returns:
+        `(SuiteResult, theorem1_rows, seconds)`: the result of this one entry,
+        one dict per suite (`suite, version, controller, walls, n,
+        lyapunov_nonincreasing_rate, reached_rate, stalled_rate, lyapunov_tol`) and
+        the wall time of each suite's evaluation (s), by suite.
+
+    Raises:
+        JaxnavError: if the rerun's statuses differ from `evaluate_suite`'s.
+    """
+    if log is not None:
+        log.stage(f"{len(suites)} suites x {n:,} test worlds")
+    res = evaluate_suite(
+        {label: entry}, suites=suites, n=n, key=key, split="test", horizon_factor=SUITE_HORIZON, base=SUITE_BASE
+    )
+    seconds = {r["suite"]: round(r.pop("seconds"), 2) for r in res.rows}
+    ctl, walls = entry
+    rows = []
+    for name in suites:
+        s = get_suite(name)
+        ws = sample_suite(s, key, n, split="test")
+        cfg = s.sim_config(SUITE_BASE).replace(steps=res.suites[name]["steps"], save_every=0, walls=walls)
+        ep = evaluate(ws, ctl, cfg).episodes
+        if not np.array_equal(ep.status.astype(np.int8), res.statuses[name][label]):
+            raise jaxnav.JaxnavError(f"{name} / {label}: the Theorem 1 rerun's statuses differ from evaluate_suite's")
+        finite = ep.status != Status.NUMERICAL
+        flat = ep.max_lyapunov_rise <= LYAPUNOV_TOL
+        rows.append(
+            dict(
+                suite=name,
+                version=s.version,
+                controller=label,
+                walls=walls,
+                n=int(ep.status.size),
+                lyapunov_nonincreasing_rate=float(np.mean(flat[finite])) if finite.any() else math.nan,
+                reached_rate=float(np.mean(ep.status == Status.REACHED)),
+                stalled_rate=float(np.mean(flat & (ep.status == Status.TIMEOUT))),
+                lyapunov_tol=LYAPUNOV_TOL,
+            )
+        )
+    if log is not None:
+        for r in rows:
+            log(
+                f"{r['suite']}: success {100 * r['reached_rate']:.1f} %, "
+                f"L non-increasing {100 * r['lyapunov_nonincreasing_rate']:.1f} %"
+            )
+        log.stage("")
+    return res, rows, seconds
+
+
+def merge_suite_parts(parts: list) -> SuiteResult:
+    """One `SuiteResult` from per-controller results on the same worlds, rows in suite then part order."""
+    first = parts[0]
+    names = list(first.suites)
+    rows = [r for name in names for p in parts for r in p.rows if r["suite"] == name]
+    statuses = {name: {k: v for p in parts for k, v in p.statuses[name].items()} for name in names}
+    return SuiteResult(rows, statuses, first.suites, first.split, first.horizon_factor)
+
+
+SIGN_TEST_PAIRS = (
+    ("paper teacher", "improved teacher"),
+    ("improved teacher", "mlp fine-tuned (aware)"),
+)
+"""Pairs of the report's sign-test table; reproduce's own MLPs are paired with the fine-tuned one too."""
+
+
+def rules_fail_results(stall: dict, merged: SuiteResult, theorem1: list, n: int, key_info: dict, network: str) -> dict:
+    """The JSON-ready results of "Where the paper's rules fail" (no per-episode statuses, no timings).
+
+    Args:
+        stall: the facts of `stall_rollouts`.
+        merged: the suite results of every controller (`merge_suite_parts`), rows without `seconds`.
+        theorem1: the Theorem 1 rows of `suite_part`, in suite then controller order.
+        n: worlds per suite.
+        key_info: how the suite key derives from the seed (JSON-ready).
+        network: the SHA-256 of the shipped fine-tuned network.
+
+    Returns:
+        `{"stall": stall, "suites": {...}}`, the suites part with `n`, `split`,
+        `horizon_factor`, `key`, `finetuned_network` (path and SHA-256), `params`
+        (each suite's settings and steps), `rows` (the suite table), `theorem1` and
+        `sign_tests` (the pairs of `SIGN_TEST_PAIRS`, and each of reproduce's MLPs
+        against the fine-tuned one).
+    """
+    labels = merged.labels
+    pairs = list(SIGN_TEST_PAIRS) + [(a, "mlp fine-tuned (aware)") for a in labels if a.startswith("mlp (")]
+    tests = []
+    for name in merged.suites:
+        for a, b in pairs:
+            if a in labels and b in labels:
+                t = merged.sign_test(name, a, b)
+                tests.append(dict(suite=name, a=a, b=b, **t._asdict()))
+    return {
+        "stall": stall,
+        "suites": {
+            "n": n,
+            "split": merged.split,
+            "horizon_factor": merged.horizon_factor,
+            "key": key_info,
+            "finetuned_network": {"path": f"jaxnav/{FINETUNED_NETWORK}", "sha256": network},
+            "params": merged.suites,
+            "rows": merged.rows,
+            "theorem1": theorem1,
+            "sign_tests": tests,
+        },
+    }
+
+
+def _theorem1_table(rows: list) -> str:
+    head = ["suite", "controller", "walls", "n", "L non-increasing %", "L → 0 (reached) %", "stalled %"]
+    lines = ["| " + " | ".join(head) + " |", "|---|---|---|--:|--:|--:|--:|"]
+    for r in rows:
+        cells = [f"{r['suite']} v{r['version']}", r["controller"], "yes" if r["walls"] else "no", f"{r['n']:,}"]
+        cells += [_pct(r["lyapunov_nonincreasing_rate"]), _pct(r["reached_rate"]), _pct(r["stalled_rate"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def rules_fail_report(r: dict) -> list:
+    """The report's section "Where the paper's rules fail", as markdown lines, from `rules_fail_results`."""
+    st, su = r["stall"], r["suites"]
+    w = st["world"]
+    paper, aware = st["paper teacher"], st["target-aware teacher"]
+    obs = ", ".join(f"({x:g}, {y:g}) of radius {rad:g}" for x, y, rad in w["obstacles"])
+    near = {x["controller"]: x for x in su["theorem1"] if x["suite"] == "near-target"}
+    counter = ""
+    if "paper teacher" in near:
+        x = near["paper teacher"]
+        counter = (
+            f" On `near-target` the paper teacher keeps `L` non-increasing in {_pct(x['lyapunov_nonincreasing_rate'])} "
+            f"% of the episodes but reaches the target in only {_pct(x['reached_rate'])} %: in "
+            f"{_pct(x['stalled_rate'])} % `L` never rose and the episode still timed out, short of the target, "
+            "which is the stall above on random worlds."
+        )
+    suites = ", ".join(f"`{name}`" for name in su["params"])
+    mlps = ", ".join(f"`{x}`" for x in dict.fromkeys(row["controller"] for row in su["rows"]) if x.startswith("mlp ("))
+    lines = [
+        "## Where the paper's rules fail",
+        "",
+        "### A stall before a target near an obstacle",
+        "",
+        f"A hand-built world (`jaxnav.scenarios.STALL`): start ({w['start'][0]:g}, {w['start'][1]:g}), target "
+        f"({w['target'][0]:g}, {w['target'][1]:g}) of radius {w['target_radius']:g}, one disk {obs}, robot radius "
+        f"{w['robot_radius']:g}, `v0` = {w['v0']:g}, {st['steps']:,} RK4 steps of {st['dt']:g} s "
+        f"(`horizon_steps(ws, cfg, factor={w['horizon_factor']:g})`). The paper's rules end in "
+        f"{paper['status']} at d = {paper['final_distance']:.2f} from the target centre, outside the target disk. "
+        "The disk lies beyond the target on the straight path, so once its clearance `R` falls below `d_max` Rule 2 "
+        "turns the robot away from it although the target is nearer; the robot heads straight at the disk, so "
+        f"the turn is the largest, `|eps|` = {paper['max_abs_eps']:.4f} (pi/2), and the approach rate "
+        "`d' = -v cos(eps)` is zero. The robot settles on the circle `R = d_max` and `L = v^2/2` (eq. (2): "
+        f"`v = v0 d^2 / d0^2`) stays flat at {paper['final_lyapunov']:.2e}, above its value "
+        f"{st['lyapunov_at_target_boundary']:.2e} on the target boundary: it never rose (largest step-to-step "
+        f"change {paper['max_lyapunov_rise']:.1e} of L(0), tolerance {LYAPUNOV_TOL:g}), yet it does not go to zero. "
+        f"The target-aware rules (`TeacherController(target_aware=True)`: turn only for an obstacle nearer than the "
+        f"target, `R < d`) never turn here and end {aware['status']} at t = {aware['time']:.2f} s.",
+        "",
+        "![stall](figures/stall.png)",
+        "",
+        "### Theorem 1 in two halves",
+        "",
+        "Theorem 1 makes `L = v^2/2` a Lyapunov function: non-increasing along every path and tending to zero. The "
+        "claims above check the first half. Here the halves are rated apart on the suite worlds below: "
+        f'"L non-increasing" (the largest rise of `L` between steps at most {LYAPUNOV_TOL:g} of `L(0)`, '
+        '`jaxnav.metrics.LYAPUNOV_TOL`; finite episodes) and "L → 0 (reached)" (REACHED); "stalled" is the '
+        f"share with `L` non-increasing that ended in TIMEOUT.{counter}",
+        "",
+        _theorem1_table(su["theorem1"]),
+        "",
+        "### The suites",
+        "",
+        f"{su['n']:,} worlds of the test split per suite ({suites}; `jaxnav.suites`), drawn with a key derived from "
+        f"the seed, horizon {su['horizon_factor']:g} x the slowest obstacle-free `t*` of each suite (rounded up to a "
+        "multiple of 64 steps). The paper "
+        f"teacher and the MLP trained above ({mlps}) run as in the paper, walls off; the improved teacher is "
+        "target-aware with walls on; `mlp fine-tuned (aware)` is the network shipped in the package "
+        f"(`{su['finetuned_network']['path']}`, aware encoding, walls on), produced by "
+        "`experiments/finetune_walls.py` (imitation of the paper teacher, then fine-tuning through rollouts with "
+        "walls on the suites' train split, selected on their val split); APF runs walls off.",
+        "",
+        suite_table(su["rows"]),
+        "",
+        "Paired sign tests on the same worlds (successes of only A, of only B):",
+        "",
+        sign_test_table(su["sign_tests"]),
+        "",
+        "![suites](figures/suites.png)",
+        "",
+    ]
+    return lines
 
 
 # ----------------------------------------------------------------------------- main job
@@ -350,9 +674,11 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
 
     The work runs as tasks on two threads, since much of it is XLA compilation,
     which is single-threaded: the demonstrations and training (which then queue the
-    MLPs' evaluations), the teacher's and APF's evaluations, the figure rollouts and
-    the claims. Each task is deterministic and they share no mutable state, so the
-    results do not depend on how the threads interleave.
+    MLPs' evaluations, including its suite evaluation), the teacher's and APF's
+    evaluations, the figure rollouts, the claims, the stall world and one suite
+    evaluation per other controller of "Where the paper's rules fail". Each task is
+    deterministic and they share no mutable state, so the results do not depend on
+    how the threads interleave.
 
     Args:
         out_dir: output directory (created).
@@ -371,9 +697,8 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     fig_dir.mkdir(parents=True, exist_ok=True)
     log = _Log() if progress else _Log(stream=open("/dev/null", "w"))  # noqa: SIM115
     key = jax.random.key(seed)
-    keys = dict(
-        zip(("paper", "teach", "train", "eval", "arm", "claims"), (jax.random.fold_in(key, i) for i in range(6)))
-    )
+    names = ("paper", "teach", "train", "eval", "arm", "claims", "suites")
+    keys = dict(zip(names, (jax.random.fold_in(key, i) for i in range(len(names)))))
     cfg = SimConfig()
     ws_cfg = WorkspaceConfig(robot_radius=cfg.robot_radius, target_radius=cfg.target_radius)
     results = {
@@ -397,6 +722,8 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     }
     figs = _figure_setups(cfg)
     baselines = {"teacher": TeacherController(), "apf": APFController()}
+    tuned, tuned_sha = finetuned_mlp()
+    suite_base = suite_entries({}, tuned)
     log.stage(f"{pr.n_eval:,} fresh workspaces per controller and robot; tasks on two threads")
     with ThreadPoolExecutor(max_workers=2, thread_name_prefix="jaxnav-reproduce") as pool:
         # The longest chain first: demonstrations, training, then the MLPs' tasks (queued by it).
@@ -408,10 +735,19 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
         }
         base_figs = pool.submit(_figure_rollouts, figs, baselines, log.lane("baselines"))
         claims = pool.submit(check_claims, keys["claims"], cfg, pr.n_claims, fig_dir, log.lane("claims"))
+        stall = pool.submit(stall_rollouts, log.lane("rules/stall"))
+        suite_parts = {
+            label: pool.submit(_suite_task, label, entry, keys["suites"], pr, log)
+            for label, entry in suite_base.items()
+        }
         learned = learned.result()
         rows = {k: f.result() for k, f in {**base_rows, **learned["rows"]}.items()}
         fig_outs = {fig: {**base_figs.result()[fig], **learned["figs"].result()[fig]} for fig in figs}
         claims = claims.result()
+        suite_parts.update(learned["suite_parts"])
+        order = list(suite_entries(dict.fromkeys(learned["suite_names"]), tuned))
+        suite_parts = [suite_parts[label].result() for label in order]
+        stall = stall.result()
     log.stage("figures and report")
     results["data"] = learned["data"]
     results["training"] = learned["training"]
@@ -429,19 +765,37 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     )
     _draw_figures(out, figs, fig_outs, results)
     results["claims"] = claims
+    merged = merge_suite_parts([p[0] for p in suite_parts])
+    theorem1 = [row for p in suite_parts for row in p[1]]
+    theorem1.sort(key=lambda row: list(merged.suites).index(row["suite"]))  # suite order, then entry order
+    for label, (_, _, secs) in zip(merged.labels, suite_parts):
+        for name, sec in secs.items():
+            log.timings[f"rules/{label}: evaluate_suite {name}"] = sec
+    key_info = {"seed": seed, "fold_in": names.index("suites")}
+    results["rules_fail"] = rules_fail_results(stall[3], merged, theorem1, pr.n_suite, key_info, tuned_sha)
+    stall_fig = plot.stall_figure(
+        stall[0], stall[2], stall[1], title="The paper's rules stall before a target near an obstacle"
+    )
+    save_figure(stall_fig, fig_dir / "stall.png")
+    save_figure(merged.figure(title=f"{pr.n_suite:,} test worlds per suite"), fig_dir / "suites.png")
+    write_csv(out / "suites.csv", merged.rows)
+    write_csv(out / "theorem1_suites.csv", theorem1)
+    write_json(out / "suites.json", {**merged.to_dict(), "theorem1": theorem1, "key": key_info})
     write_csv(out / "point_mass.csv", _flat_rows(results["point_mass"]["rows"]))
     write_csv(out / "arm.csv", _flat_rows(results["arm"]["rows"]))
     write_json(out / "results.json", results)
     (out / "report.md").write_text(_report(results))
     log.stage("")
-    write_json(out / "timings.json", {**log.timings, "total_s": round(time.perf_counter() - log.t0, 2)})
+    section = sum(v for k, v in log.timings.items() if k.startswith("rules/") and ": evaluate_suite " not in k)
+    timings = {**log.timings, "rules_fail_tasks_s": round(section, 2)}
+    write_json(out / "timings.json", {**timings, "total_s": round(time.perf_counter() - log.t0, 2)})
     if progress:
         print(f"reproduce: done in {time.perf_counter() - log.t0:.1f} s; open {out / 'report.md'}", file=sys.stderr)
     return results
 
 
 def _learn(pool, out, keys, cfg, ws_cfg, pr, preset, seed, evals, figs, log) -> dict:
-    """Demonstrations and training of ANN1 + ANN2; queues the MLPs' evaluations and figure rollouts."""
+    """Demonstrations and training of ANN1 + ANN2; queues the MLPs' evaluations, figure rollouts and suite runs."""
     log = log.lane("learned")
     log.stage(f"teacher demonstrations: paper preset (10 workspaces) and {pr.n_teach} workspaces")
     paper_ds = data.teacher_demonstrations(keys["paper"], 10, ws_config=ws_cfg, cfg=cfg)
@@ -472,14 +826,27 @@ def _learn(pool, out, keys, cfg, ws_cfg, pr, preset, seed, evals, figs, log) -> 
         for robot in evals
         for name, ctl in controllers.items()
     }
+    fig_rollouts = pool.submit(_figure_rollouts, figs, {"mlp": mlp}, log)
+    on_suites = list(controllers)[: 2 if pr.suite_paper10 else 1]
+    suite_parts = {
+        label: pool.submit(_suite_task, label, (controllers[label], False), keys["suites"], pr, log)
+        for label in on_suites
+    }
     return {
         "data": {"paper10": data.label_stats(paper_ds), "large": data.label_stats(big_ds)},
         "training": training,
         "history": history,
         "names": list(controllers),
+        "suite_names": on_suites,
         "rows": rows,
-        "figs": pool.submit(_figure_rollouts, figs, {"mlp": mlp}, log),
+        "figs": fig_rollouts,
+        "suite_parts": suite_parts,
     }
+
+
+def _suite_task(label, entry, key, pr, log) -> tuple:
+    """`suite_part` on the preset's suites, logged on its own lane."""
+    return suite_part(label, entry, key, pr.suites, pr.n_suite, log.lane(f"rules/{label}"))
 
 
 def _evaluate_one(name, ctl, setup, robot_name: str, log) -> dict:
@@ -557,7 +924,15 @@ def _report(r: dict) -> str:
     for k, v in r["claims"].items():
         ev = ", ".join(f"{a} = {b:.3g}" if isinstance(b, float) else f"{a} = {b}" for a, b in v.items() if a != "held")
         lines.append(f"| {k} | {'yes' if v['held'] else '**no**'} | {ev} |")
-    lines += ["", "![claims](figures/claims.png)", ""]
+    lines += [
+        "",
+        "Theorem 1's row rates its two halves apart on 64 cluttered default worlds: `monotone_rate`, `L` "
+        "non-increasing, which is what `held` checks, and `reached_rate`, `L -> 0` (REACHED). Where the second "
+        'fails while the first holds, see "Where the paper\'s rules fail" below.',
+        "",
+        "![claims](figures/claims.png)",
+        "",
+    ]
     lines += [
         f"## Point mass: {r['point_mass']['rows'][0]['n']:,} fresh workspaces (8 obstacles, 30 x 25), "
         f"{r['point_mass']['steps']} RK4 steps of {r['sim_config']['dt']} s",
@@ -598,12 +973,16 @@ def _report(r: dict) -> str:
             f"![{name}](figures/{name}.png)",
             "",
         ]
+    if "rules_fail" in r:
+        lines += rules_fail_report(r["rules_fail"])
     lines += [
         "## Files",
         "",
-        "`results.json` (everything above), `point_mass.csv`, `arm.csv`, `teacher_paper10.npz`, "
-        "`teacher_large.npz`, `mlp.npz`, `mlp_paper10.npz`, `training_history.*`, `figures/`, "
-        "`timings.json` (wall-clock times, which vary between runs).",
+        "`results.json` (everything above), `point_mass.csv`, `arm.csv`, `suites.csv` (the suite table), "
+        "`theorem1_suites.csv` (Theorem 1's two rates per suite and controller), `suites.json` (both, with the "
+        "sign tests and every episode's status), `teacher_paper10.npz`, `teacher_large.npz`, `mlp.npz`, "
+        "`mlp_paper10.npz`, `training_history.*`, `figures/`, `timings.json` (wall-clock times, which vary "
+        "between runs).",
         "",
     ]
     return "\n".join(lines)
