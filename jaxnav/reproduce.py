@@ -735,12 +735,16 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
         }
         base_figs = pool.submit(_figure_rollouts, figs, baselines, log.lane("baselines"))
         claims = pool.submit(check_claims, keys["claims"], cfg, pr.n_claims, fig_dir, log.lane("claims"))
-        stall = pool.submit(stall_rollouts, log.lane("rules/stall"))
+        learned = learned.result()  # training done, the MLPs' tasks queued
+        # The section's other tasks queue behind them, the longest first, so that the short ones fill the end.
         suite_parts = {
-            label: pool.submit(_suite_task, label, entry, keys["suites"], pr, log)
-            for label, entry in suite_base.items()
+            label: pool.submit(_suite_task, label, suite_base[label], keys["suites"], pr, log)
+            for label in ("mlp fine-tuned (aware)", "apf", "paper teacher")
         }
-        learned = learned.result()
+        stall = pool.submit(stall_rollouts, log.lane("rules/stall"))
+        suite_parts["improved teacher"] = pool.submit(
+            _suite_task, "improved teacher", suite_base["improved teacher"], keys["suites"], pr, log
+        )
         rows = {k: f.result() for k, f in {**base_rows, **learned["rows"]}.items()}
         fig_outs = {fig: {**base_figs.result()[fig], **learned["figs"].result()[fig]} for fig in figs}
         claims = claims.result()
