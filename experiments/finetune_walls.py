@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 import jaxnav
 from jaxnav import data
 from jaxnav.distributed import set_cpu_devices
-from jaxnav.finetune import TUNE_CHOICES, FinetuneConfig, finetune, tune_mask
+from jaxnav.finetune import TUNE_CHOICES, FinetuneConfig, finetune, hard_workspaces, tune_mask
 from jaxnav.io import atomic_write, save_figure, write_json
 from jaxnav.netfile import load_mlp, save_mlp
 from jaxnav.suites import SUITES, evaluate_suite, sample_suite
@@ -73,14 +73,6 @@ def train_pool(key, per_suite: int, suites) -> jaxnav.Workspace:
     pool = jaxnav.Workspace(*(jnp.concatenate(cols) for cols in zip(*parts)))
     order = np.asarray(jax.random.permutation(jax.random.fold_in(key, 1), pool.batch_size))
     return jaxnav.Workspace(*(np.asarray(a)[order] for a in pool))
-
-
-def hard_pool(controller, pool: jaxnav.Workspace, cfg: jaxnav.SimConfig, clearance: float):
-    """The pool's worlds where `controller` fails or passes within `clearance` of a disk, within `cfg.steps`."""
-    arrays = jaxnav.evaluate_arrays(pool, controller, cfg.replace(save_every=0))
-    status, clear = np.asarray(arrays["status"]), np.asarray(arrays["min_clearance"])
-    keep = ((status != jaxnav.Status.REACHED) & (status != jaxnav.Status.TIMEOUT)) | (clear < clearance)
-    return jaxnav.Workspace(*(np.asarray(a)[keep] for a in pool)), int(keep.sum())
 
 
 def val_sets(key, n: int, suites, walls_cfg: jaxnav.SimConfig) -> list:
@@ -140,8 +132,8 @@ def main(argv=None) -> int:
         "--hard-fraction",
         type=float,
         default=0.0,
-        help="share of each batch from the pool's hard cases (worlds where the start fails or passes within "
-        "--hard-clearance of a disk in the training horizon, walls on); the rest from the whole pool",
+        help="share of each batch from the pool's hard cases (worlds where the start collides or passes within "
+        "--hard-clearance of a disk in the training horizon, walls on); the rest fresh default worlds",
     )
     p.add_argument("--hard-clearance", type=float, default=0.1)
     p.add_argument("--val-n", type=int, default=512, help="val-split worlds per suite for model selection")
@@ -198,7 +190,8 @@ def main(argv=None) -> int:
             # Hard cases of the train split come through `finetune`'s pool, the rest of each
             # batch fresh from the default sampler with 8 to K obstacles.
             wcfg = jaxnav.WorkspaceConfig(n_obstacles=(8, pool.max_obstacles))
-            hard, n_hard = hard_pool(start, pool, train_cfg.replace(steps=fc.steps), a.hard_clearance)
+            hard, _ = hard_workspaces(start, pool, train_cfg.replace(steps=fc.steps), clearance=a.hard_clearance)
+            n_hard = hard.batch_size
             log(f"hard cases: {n_hard:,} of {pool.batch_size:,} train-split worlds")
             batch_pool = hard
             fraction = a.hard_fraction

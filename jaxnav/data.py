@@ -61,7 +61,7 @@ class Dataset(NamedTuple):
         phi: direction to the nearest obstacle centre, `(-pi, pi]`.
         theta: direction to the target, `(-pi, pi]`.
         sin_delta, cos_delta: `sin` and `cos` of `theta - phi`.
-        d: distance to the target centre (NaN in files written before it was recorded).
+        d: distance to the target centre (NaN when a dataset file does not hold it).
         direction: ANN1's label in {-1, 0, +1} (float32).
         magnitude: ANN2's label `|eps| / eps_max` in [0, 1].
         episode: index of the workspace (int32); splits by episode avoid leaks.
@@ -322,7 +322,7 @@ def save_dataset(path, ds: Dataset, meta: dict | None = None) -> None:
 def load_dataset(path, *, with_meta: bool = False):
     """Loads a dataset saved by `save_dataset` (optionally with its metadata dict)."""
     arrays, meta = load_npz(path, kind=DATASET_KIND)
-    if "d" not in arrays and "R" in arrays:  # written before the target distance was recorded
+    if "d" not in arrays and "R" in arrays:  # a file without the target distance
         arrays = dict(arrays, d=np.full(np.shape(arrays["R"]), np.nan, np.float32))
     missing = [k for k in Dataset._fields if k not in arrays]
     if missing:
