@@ -42,6 +42,7 @@ import numpy as np
 
 import jaxnav
 from jaxnav import io, plot
+from jaxnav.checks import check_eps_max
 from jaxnav.config import SimConfig, horizon_steps, obstacle_free_time
 from jaxnav.controllers import APFController, TeacherController, strong_leaves
 from jaxnav.errors import JaxnavError
@@ -129,9 +130,12 @@ def _non_negative(text: str) -> float:
 
 
 def _eps_max(text: str) -> float:
+    """The controllers' own limit (`jaxnav.checks.check_eps_max`), as an argparse error."""
     value = _float(text)
-    if not 0 <= value <= math.pi / 2:
-        raise argparse.ArgumentTypeError(f"need 0 <= eps_max <= pi/2 (Theorem 1's condition), got {value:g}")
+    try:
+        check_eps_max(value)
+    except JaxnavError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("eps_max: ")) from None
     return value
 
 

@@ -22,6 +22,7 @@ import time
 
 import jax
 
+from jaxnav.checks import check_eps_max
 from jaxnav.errors import JaxnavError
 from jaxnav.mlp import ENCODINGS, MLPController
 
@@ -156,8 +157,7 @@ def cmd_teach(args) -> int:
     from jaxnav.data import label_stats, save_dataset, teacher_demonstrations
 
     _check_out(args.out)
-    if args.eps_max > math.pi / 2:
-        raise JaxnavError(f"--eps-max: need <= pi/2, got {args.eps_max}")
+    check_eps_max(args.eps_max, "--eps-max")
     cfg = _sim_config(args)
     if args.steps is not None:
         if args.steps % args.stride:

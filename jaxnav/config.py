@@ -8,6 +8,7 @@ import math
 import jax
 import numpy as np
 
+from jaxnav.checks import check_count, check_flag
 from jaxnav.errors import JaxnavError
 
 
@@ -53,16 +54,14 @@ class SimConfig:
 
         Raises:
             JaxnavError: naming the field, for non-finite or non-positive values,
-                zero steps, or a `save_every` that does not divide `steps`.
+                zero steps, a bool where a step count belongs, or a `save_every`
+                that does not divide `steps`.
         """
-        if not isinstance(self.steps, (int, np.integer)) or self.steps < 1:
-            raise JaxnavError(f"steps: need an integer >= 1, got {self.steps!r}")
-        if not isinstance(self.save_every, (int, np.integer)) or self.save_every < 0:
-            raise JaxnavError(f"save_every: need an integer >= 0, got {self.save_every!r}")
+        check_count(self.steps, "steps", 1)
+        check_count(self.save_every, "save_every", 0)
         if self.save_every and self.steps % self.save_every:
             raise JaxnavError(f"save_every: {self.save_every} does not divide steps={self.steps}")
-        if not isinstance(self.walls, (bool, np.bool_)):
-            raise JaxnavError(f"walls: need True or False, got {self.walls!r}")
+        check_flag(self.walls, "walls")
         for name, positive in (
             ("dt", True),
             ("v0", True),
@@ -73,6 +72,8 @@ class SimConfig:
             value = getattr(self, name)
             if isinstance(value, jax.core.Tracer):
                 continue
+            if isinstance(value, (bool, np.bool_)):
+                raise JaxnavError(f"{name}: need a number, got the bool {bool(value)}")
             arr = np.asarray(value, dtype=float)
             if not np.all(np.isfinite(arr)):
                 raise JaxnavError(f"{name}: non-finite value {value!r}")
@@ -108,12 +109,10 @@ def horizon_steps(ws, cfg: SimConfig, factor: float = 3.0, multiple: int | None 
     Returns:
         The step count, an int >= 1.
     """
+    m = check_count(multiple, "multiple") if multiple is not None else (cfg.save_every or 1)
+    if isinstance(factor, (bool, np.bool_)) or not (math.isfinite(factor) and factor > 0):
+        raise JaxnavError(f"factor: need a positive horizon factor, got {factor!r}")
     d0 = np.linalg.norm(np.asarray(ws.target) - np.asarray(ws.start), axis=-1)
     t_star = float(np.max(obstacle_free_time(d0, float(cfg.v0), float(cfg.target_radius))))
     steps = max(1, math.ceil(factor * t_star / float(cfg.dt)))
-    m = multiple if multiple is not None else (cfg.save_every or 1)
-    if int(m) < 1:
-        raise JaxnavError(f"multiple: need an integer >= 1, got {multiple!r}")
-    if not (math.isfinite(factor) and factor > 0):
-        raise JaxnavError(f"factor: need a positive horizon factor, got {factor!r}")
     return int(math.ceil(steps / m) * m)

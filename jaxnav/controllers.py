@@ -4,17 +4,25 @@ A controller is a frozen dataclass registered as a pytree: its numeric
 parameters are leaves (traced, vmappable, differentiable) and its switches are
 static metadata. Every controller is called the same way, `eps = ctl(obs)`, for
 one robot position; `rollout` batches it. `eps > 0` turns counter-clockwise.
+
+A controller checks its arguments when it is built (or `dataclasses.replace`d),
+with the limits of the CLI options that set them (`jaxnav.checks`), and raises a
+`JaxnavError` for a bad one. Traced values are checked for shape only. JAX's own
+rebuilding of the pytree (`jax.tree.map`, gradients, optimiser states, vmap axis
+specs) skips the checks, because those trees hold gradients, masks or axis
+numbers in the controller's fields; a batch of controllers for `vmap` is
+therefore built with `jax.tree.map(lambda *x: jnp.stack(x), *controllers)`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
 
 from jaxnav import fastmath
+from jaxnav.checks import HALF_PI, check_eps_max, check_flag, check_scalar
 from jaxnav.observe import Observation
 
 
@@ -28,14 +36,43 @@ def strong_leaves(tree):
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), tree)
 
 
-HALF_PI = math.pi / 2
-
-
 def _static(default):
     return dataclasses.field(default=default, metadata=dict(static=True))
 
 
-@jax.tree_util.register_dataclass
+def checked_pytree(cls):
+    """Registers a frozen dataclass as a pytree that JAX rebuilds without `__init__`.
+
+    Fields with `metadata=dict(static=True)` are static, the others leaves, as with
+    `jax.tree_util.register_dataclass` (the tree structure prints the same). JAX
+    rebuilds nodes for tree maps, gradients and vmap axis specs, whose leaves are
+    not the controller's values (a negative gradient, a bool mask, an axis number),
+    so the rebuild sets the fields directly and `__post_init__`'s checks run only
+    when a caller constructs the object.
+    """
+    fields = dataclasses.fields(cls)
+    data = tuple(f.name for f in fields if not f.metadata.get("static", False))
+    meta = tuple(f.name for f in fields if f.metadata.get("static", False))
+
+    def flatten_with_keys(obj):
+        return [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in data], tuple(getattr(obj, n) for n in meta)
+
+    def flatten(obj):
+        return [getattr(obj, n) for n in data], tuple(getattr(obj, n) for n in meta)
+
+    def unflatten(aux, children):
+        obj = object.__new__(cls)
+        for n, v in zip(meta, aux):
+            object.__setattr__(obj, n, v)
+        for n, v in zip(data, children):
+            object.__setattr__(obj, n, v)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    return cls
+
+
+@checked_pytree
 @dataclasses.dataclass(frozen=True)
 class TeacherController:
     """The paper's Rules 1-4, turning away from the obstacle (`eps > 0` is left).
@@ -48,7 +85,7 @@ class TeacherController:
     heading then never points towards the nearest obstacle centre.
 
     Attributes:
-        eps_max: largest turn, radians, in `[0, pi/2]`; 0 disables turning.
+        eps_max: largest turn, radians, a scalar in `[0, pi/2]`; 0 disables turning.
         literal_rule3: apply the paper's Rule 3 as printed ("turn right if
             theta >= phi", raw angles), which turns towards the obstacle. For
             demonstrating that error only.
@@ -62,6 +99,11 @@ class TeacherController:
     eps_max: float = HALF_PI
     literal_rule3: bool = _static(False)
     target_aware: bool = _static(False)
+
+    def __post_init__(self):
+        check_eps_max(self.eps_max)
+        check_flag(self.literal_rule3, "literal_rule3")
+        check_flag(self.target_aware, "target_aware")
 
     def turning(self, obs: Observation) -> jax.Array:
         """Whether the rules turn at all (Rule 2, and the target test if `target_aware`)."""
@@ -87,7 +129,7 @@ class TeacherController:
         return self.direction(obs) * self.magnitude(obs) * self.eps_max
 
 
-@jax.tree_util.register_dataclass
+@checked_pytree
 @dataclasses.dataclass(frozen=True)
 class APFController:
     """Khatib's artificial potential field, the classical baseline.
@@ -100,16 +142,21 @@ class APFController:
     direction to the force, clipped to `[-eps_max, eps_max]`.
 
     Attributes:
-        k_att: attractive gain, 1 / second.
-        eta: repulsive gain, length^3 / second.
-        rho0: influence distance of an obstacle, length.
-        eps_max: largest turn, radians.
+        k_att: attractive gain, 1 / second, finite and positive.
+        eta: repulsive gain, length^3 / second, finite and positive.
+        rho0: influence distance of an obstacle, length, finite and positive.
+        eps_max: largest turn, radians, in `[0, pi/2]`.
     """
 
     k_att: float = 1.0
     eta: float = 4.0
     rho0: float = 2.0
     eps_max: float = HALF_PI
+
+    def __post_init__(self):
+        for name in ("k_att", "eta", "rho0"):
+            check_scalar(getattr(self, name), name, positive=True)
+        check_eps_max(self.eps_max)
 
     def __call__(self, obs: Observation) -> jax.Array:
         R = jnp.maximum(obs.clearance, 1e-3)  # [K]; keep the push finite at contact
@@ -123,7 +170,7 @@ class APFController:
         return jnp.clip(fastmath.atan2(s, c), -self.eps_max, self.eps_max)
 
 
-@jax.tree_util.register_dataclass
+@checked_pytree
 @dataclasses.dataclass(frozen=True)
 class StraightController:
     """Never turns (`eps = 0`): the obstacle-free law of Lemma 1."""

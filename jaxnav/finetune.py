@@ -32,6 +32,7 @@ scan's carries. Gradients are clipped by global norm before the optax update.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import sys
 import time
@@ -42,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxnav.checks import check_count
 from jaxnav.config import SimConfig
 from jaxnav.controllers import strong_leaves
 from jaxnav.errors import JaxnavError
@@ -93,8 +95,7 @@ class FinetuneConfig:
 
     def check(self) -> None:
         for name in ("iterations", "batch", "steps", "window"):
-            if int(getattr(self, name)) < 1:
-                raise JaxnavError(f"{name}: need an integer >= 1, got {getattr(self, name)}")
+            check_count(getattr(self, name), name)
         for name in ("lr", "clip_norm", "softness"):
             if not float(getattr(self, name)) > 0:
                 raise JaxnavError(f"{name}: must be positive, got {getattr(self, name)}")
@@ -262,7 +263,8 @@ def finetune(
         trainable: `controller -> pytree of bools` marking the leaves to tune; by
             default the network weights and biases of an `MLPController` (input
             scalings and `eps_max` stay fixed), else every float leaf. `tune_mask`
-            builds the usual ones by name.
+            builds the usual ones by name. Build a mask with `jax.tree.map` over the
+            controller: constructing the controller class with bools would fail its checks.
         val: optional list of `(Workspace, SimConfig)` pairs for model selection (see above).
         val_every: iterations between validation evaluations.
         pool: optional `Workspace` of chosen training cases (for example those where the
@@ -462,17 +464,29 @@ def tune_mask(which: str = "weights"):
         if which == "weights":
             return full
         if which == "weights+eps_max":
-            return dataclasses.replace(full, eps_max=True)
+            return _mask_with(full, eps_max=True)
         if which == "eps_max":
-            return dataclasses.replace(jax.tree.map(lambda _: False, full), eps_max=True)
+            return _mask_with(jax.tree.map(lambda _: False, full), eps_max=True)
 
         def last_only(net):
             n = len(net.layers)
             return type(net)(layers=[(i == n - 1, i == n - 1) for i in range(n)], offset=False, scale=False)
 
-        return dataclasses.replace(full, ann1=last_only(full.ann1), ann2=last_only(full.ann2))
+        return _mask_with(full, ann1=last_only(full.ann1), ann2=last_only(full.ann2))
 
     return mask
+
+
+def _mask_with(tree, **fields):
+    """A copy of `tree` with `fields` set, made without `__init__` (unlike `dataclasses.replace`).
+
+    A mask holds bools where a controller holds values, which the controller's
+    construction checks would refuse.
+    """
+    out = copy.copy(tree)
+    for name, value in fields.items():
+        object.__setattr__(out, name, value)
+    return out
 
 
 def default_trainable(controller):
@@ -487,7 +501,7 @@ def default_trainable(controller):
             for f in dataclasses.fields(controller)
             if f.name not in ("ann1", "ann2") and not f.metadata.get("static")
         }
-        return dataclasses.replace(controller, ann1=net_mask(controller.ann1), ann2=net_mask(controller.ann2), **fields)
+        return _mask_with(controller, ann1=net_mask(controller.ann1), ann2=net_mask(controller.ann2), **fields)
     return jax.tree.map(lambda x: jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact), controller)
 
 

@@ -26,9 +26,10 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxnav.controllers import HALF_PI
+from jaxnav.checks import HALF_PI, check_flag, check_scalar
+from jaxnav.controllers import checked_pytree
 from jaxnav.errors import JaxnavError
-from jaxnav.nn import Net, net_apply, net_apply_fast
+from jaxnav.nn import ACTIVATIONS, Net, check_net, net_apply, net_apply_fast
 from jaxnav.observe import Observation
 
 ENCODINGS = ("paper", "relative", "aware")
@@ -40,7 +41,8 @@ FEATURE_NAMES = {
 
 
 def check_encoding(encoding: str) -> str:
-    if encoding not in ENCODINGS:
+    """`encoding` if it names one of `ENCODINGS`."""
+    if not isinstance(encoding, str) or encoding not in ENCODINGS:
         raise JaxnavError(f"encoding: unknown {encoding!r}, expected one of {list(ENCODINGS)}")
     return encoding
 
@@ -60,7 +62,16 @@ def _static(default):
     return dataclasses.field(default=default, metadata=dict(static=True))
 
 
-@jax.tree_util.register_dataclass
+def _check_activations(acts, name: str) -> tuple[str, str]:
+    if isinstance(acts, str) or not isinstance(acts, (tuple, list)) or len(acts) != 2:
+        raise JaxnavError(f"{name}: need (hidden, output) activation names, got {acts!r}")
+    for a in acts:
+        if a not in ACTIVATIONS:
+            raise JaxnavError(f"{name}: unknown activation {a!r}, expected one of {sorted(ACTIVATIONS)}")
+    return tuple(acts)
+
+
+@checked_pytree
 @dataclasses.dataclass(frozen=True)
 class MLPController:
     """The paper's neural controller: `eps = y1 * y2 * eps_max`.
@@ -69,12 +80,20 @@ class MLPController:
     (so a rollout is differentiable in them and they can be vmapped); the
     encoding, the activations and the two switches are static.
 
+    Construction checks the networks (`jaxnav.nn.check_net`): each layer's
+    `w: [n_in, n_out]` and `b: [n_out]` chain, the first layer takes one input per
+    feature of the encoding, each network has one output, arrays are float32 or
+    float64 and, when concrete, finite. A `JaxnavError` names the first bad array.
+    As for every controller, JAX's rebuilding of the pytree skips the checks
+    (`jaxnav.controllers.checked_pytree`).
+
     Attributes:
         ann1: direction network (`Net`), one input per feature of the encoding, 1 output.
         ann2: angle network (`Net`), likewise.
-        eps_max: turn scale, radians: `eps = y1 * y2 * eps_max`, clipped to `[-pi/2, pi/2]`
-            (Theorem 1's condition). Imitation sets `pi/2`; since `|y1 y2| < 1`, fine-tuning
-            may raise it a little to let the largest turn reach `pi/2`.
+        eps_max: turn scale, radians, a finite scalar >= 0: `eps = y1 * y2 * eps_max`, clipped
+            to `[-pi/2, pi/2]` (Theorem 1's condition). Imitation sets `pi/2`; since `|y1 y2| < 1`,
+            fine-tuning may raise it a little to let the largest turn reach `pi/2`, so there is
+            no upper bound: the clip keeps the turn within `pi/2`.
         encoding: "paper" `(R, phi, theta)`, "relative" `(R, sin delta, cos delta)` or
             "aware" `(R, sin delta, cos delta, d)`.
         round_direction: round `y1` to {-1, 0, +1} (an evaluation option; the
@@ -96,6 +115,19 @@ class MLPController:
     act1: tuple[str, str] = _static(("tanh", "tanh"))
     act2: tuple[str, str] = _static(("sigmoid", "sigmoid"))
     fast: bool = _static(True)
+
+    def __post_init__(self):
+        check_encoding(self.encoding)
+        n_in = len(FEATURE_NAMES[self.encoding])
+        why = f"encoding {self.encoding!r} has {n_in} features {FEATURE_NAMES[self.encoding]}"
+        check_net(self.ann1, "ann1", n_in=n_in, n_out=1, why=why)
+        check_net(self.ann2, "ann2", n_in=n_in, n_out=1, why=why)
+        check_scalar(self.eps_max, "eps_max", minimum=0.0)
+        # Static fields are hashed by jit: a list of names would not hash, a tuple does.
+        object.__setattr__(self, "act1", _check_activations(self.act1, "act1"))
+        object.__setattr__(self, "act2", _check_activations(self.act2, "act2"))
+        check_flag(self.round_direction, "round_direction")
+        check_flag(self.fast, "fast")
 
     def features(self, obs: Observation) -> jax.Array:
         """The raw `[F]` input of both networks."""

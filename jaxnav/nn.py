@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import fastmath
+from jaxnav.checks import check_count, check_dtype
 from jaxnav.errors import JaxnavError
 
 Params = list  # list[tuple[jax.Array, jax.Array]]: weights [n_in, n_out], biases [n_out]
@@ -86,6 +87,74 @@ class Net(NamedTuple):
         return (int(self.layers[0][0].shape[0]),) + tuple(int(w.shape[1]) for w, _ in self.layers)
 
 
+def _shape(x, name: str, want: str) -> tuple[int, ...]:
+    if not hasattr(x, "shape") or not hasattr(x, "dtype"):
+        raise JaxnavError(f"{name}: need an array of shape {want}, got {type(x).__name__}")
+    check_dtype(x.dtype, f"{name} dtype")
+    return tuple(int(n) for n in x.shape)
+
+
+def check_net(net, name: str = "net", *, n_in: int | None = None, n_out: int | None = None, why: str = "") -> None:
+    """Checks that `net` is a `Net` whose layers chain, on the host.
+
+    `dense` reads `w[i]` for each input `i`, and JAX clamps an index past the end,
+    so a layer of the wrong shape would give a wrong result instead of an error.
+    Shapes and dtypes are checked always (they are static, also under tracing);
+    values (finite, a non-zero scale) only when they are concrete.
+
+    Args:
+        net: the network.
+        name: its name in messages ("ann1").
+        n_in: the input count it must have, if given.
+        n_out: the output count it must have, if given.
+        why: where `n_in` comes from, for the message ("encoding 'paper'").
+
+    Raises:
+        JaxnavError: naming the array, its shape and the shape expected.
+    """
+    if not isinstance(net, Net):
+        raise JaxnavError(f"{name}: need a jaxnav.nn.Net (layers, offset, scale), got {type(net).__name__}")
+    layers = net.layers
+    if not isinstance(layers, (list, tuple)) or len(layers) == 0:
+        raise JaxnavError(f"{name}.layers: need a non-empty list of (w, b) pairs, got {layers!r}")
+    prev, arrays = None, []
+    for i, layer in enumerate(layers):
+        if not isinstance(layer, (list, tuple)) or len(layer) != 2:
+            raise JaxnavError(f"{name}.layers[{i}]: need a (w, b) pair, got {type(layer).__name__}")
+        w, b = layer
+        ws = _shape(w, f"{name}.layers[{i}].w", "[n_in, n_out]")
+        if len(ws) != 2:
+            raise JaxnavError(f"{name}.layers[{i}].w: need shape [n_in, n_out], got {list(ws)}")
+        if prev is not None and ws[0] != prev:
+            raise JaxnavError(
+                f"{name}.layers[{i}].w: shape {list(ws)}, but layer {i - 1} has {prev} outputs: need [{prev}, n_out]"
+            )
+        bs = _shape(b, f"{name}.layers[{i}].b", f"[{ws[1]}]")
+        if bs != (ws[1],):
+            raise JaxnavError(f"{name}.layers[{i}].b: shape {list(bs)}, need [{ws[1]}] (w has {ws[1]} outputs)")
+        prev = ws[1]
+        arrays += [(f"{name}.layers[{i}].w", w), (f"{name}.layers[{i}].b", b)]
+    first = int(layers[0][0].shape[0])
+    for field in ("offset", "scale"):
+        shape = _shape(getattr(net, field), f"{name}.{field}", f"[{first}]")
+        if shape != (first,):
+            raise JaxnavError(f"{name}.{field}: shape {list(shape)}, need [{first}] (one per input)")
+        arrays.append((f"{name}.{field}", getattr(net, field)))
+    if n_in is not None and first != n_in:
+        raise JaxnavError(
+            f"{name}: {first} inputs, need {n_in}" + (f" ({why})" if why else "") + f"; sizes {list(net.sizes)}"
+        )
+    if n_out is not None and prev != n_out:
+        raise JaxnavError(f"{name}: {prev} outputs, need {n_out}; sizes {list(net.sizes)}")
+    for label, arr in arrays:
+        if isinstance(arr, jax.core.Tracer):
+            continue
+        if not np.all(np.isfinite(np.asarray(arr))):
+            raise JaxnavError(f"{label}: holds non-finite values")
+    if not isinstance(net.scale, jax.core.Tracer) and np.any(np.asarray(net.scale) == 0):
+        raise JaxnavError(f"{name}.scale: holds zeros (the input is divided by it)")
+
+
 def init_mlp(key: jax.Array, sizes: Sequence[int], *, dtype=None, bias_init: float = 0.0) -> Params:
     """Random parameters for a fully connected network.
 
@@ -95,17 +164,17 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], *, dtype=None, bias_init: flo
 
     Args:
         key: a `jax.random.key`.
-        sizes: `(n_in, m_1, ..., n_out)`, at least two entries, all >= 1.
-        dtype: float dtype (default the JAX default float).
+        sizes: `(n_in, m_1, ..., n_out)`, at least two integers, all >= 1.
+        dtype: float32 or float64 (default the JAX default float).
         bias_init: initial value of every bias.
 
     Returns:
         A list of `(w, b)` pairs, one per layer.
     """
-    sizes = [int(s) for s in sizes]
-    if len(sizes) < 2 or min(sizes) < 1:
-        raise JaxnavError(f"sizes: need at least an input and an output size, all >= 1, got {sizes}")
-    dtype = dtype or jnp.zeros(()).dtype
+    if isinstance(sizes, (str, bytes)) or not hasattr(sizes, "__len__") or len(sizes) < 2:
+        raise JaxnavError(f"sizes: need at least an input and an output size, all >= 1, got {sizes!r}")
+    sizes = [check_count(s, f"sizes[{i}]") for i, s in enumerate(sizes)]
+    dtype = check_dtype(dtype or jnp.zeros(()).dtype)
     keys = jax.random.split(key, len(sizes) - 1)
     params = []
     for k, n_in, n_out in zip(keys, sizes[:-1], sizes[1:]):

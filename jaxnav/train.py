@@ -48,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxnav.checks import check_count
 from jaxnav.data import Dataset, split
 from jaxnav.errors import JaxnavError
 from jaxnav.mlp import MLPController, check_encoding
@@ -107,10 +108,8 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
     def check(self) -> None:
-        if int(self.epochs) < 1:
-            raise JaxnavError(f"epochs: need >= 1, got {self.epochs}")
-        if int(self.batch_size) < 1:
-            raise JaxnavError(f"batch_size: need >= 1, got {self.batch_size}")
+        for name in ("epochs", "batch_size", "val_chunk"):
+            check_count(getattr(self, name), name)
         if not (math.isfinite(float(self.lr)) and float(self.lr) > 0):
             raise JaxnavError(f"lr: need a positive learning rate, got {self.lr}")
         if self.optimizer not in OPTIMIZERS:
@@ -739,6 +738,8 @@ def train_controller(
     config = config or TrainConfig()
     config.check()
     check_encoding(encoding)
+    width = check_count(width, "width")
+    width2 = width if width2 is None else check_count(width2, "width2")
     if val is None:
         train, val = split(ds, config.val_fraction, jax.random.key(int(config.seed) + 1))
     else:

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav.checks import check_count, check_dtype
 from jaxnav.errors import JaxnavError
 
 # Where masked obstacle slots live: far outside any workspace, radius 1.
@@ -103,7 +104,8 @@ def make_workspaces(
         size: `(W, H)` or `[B, 2]` workspace sizes.
         robot_radius: protective radius `rt` used to inflate obstacles in the checks.
         target_radius: target radius `rT`; the start must lie outside the target disk.
-        dtype: float dtype; default the JAX default float (float32, or float64 under x64).
+        dtype: float32 or float64 (`jaxnav.checks.SUPPORTED_DTYPES`); default the JAX
+            default float (float32, or float64 under x64).
 
     Returns:
         A `Workspace` whose masked slots are padded with a harmless far-away disk.
@@ -111,8 +113,8 @@ def make_workspaces(
     Raises:
         JaxnavError: naming the field and the first offending batch index, for
             non-finite numbers, non-positive radii or sizes, shape mismatches, a
-            start or target outside WS, inside an inflated obstacle, or a start
-            already inside the target.
+            start or target outside WS, inside an inflated obstacle, a start
+            already inside the target, or an unsupported dtype.
     """
     start = _np(start, "start")
     target = _np(target, "target")
@@ -175,11 +177,7 @@ def make_workspaces(
         radii = np.full((b, 1), PAD_RADIUS)
         mask = np.zeros((b, 1), bool)
 
-    dtype = jnp.dtype(dtype or jnp.zeros(()).dtype)
-    if dtype == jnp.float16:
-        raise JaxnavError("dtype: float16 cannot hold the workspace padding; use float32, float64 or bfloat16")
-    if not jnp.issubdtype(dtype, jnp.floating):
-        raise JaxnavError(f"dtype: need a floating dtype, got {dtype}")
+    dtype = check_dtype(dtype or jnp.zeros(()).dtype)
     return Workspace(
         start=jnp.asarray(start, dtype),
         target=jnp.asarray(target, dtype),
@@ -257,7 +255,9 @@ class WorkspaceConfig:
 
     def check(self) -> None:
         """Rejects requests that are malformed or cannot be satisfied."""
-        kmin, kmax = self.n_obstacles
+        if isinstance(self.n_obstacles, (str, bytes)) or len(tuple(self.n_obstacles)) != 2:
+            raise JaxnavError(f"n_obstacles: need a (min, max) pair of integers, got {self.n_obstacles!r}")
+        kmin, kmax = (check_count(k, "n_obstacles", 0) for k in self.n_obstacles)
         rmin, rmax = self.radius_range
         w, h = self.size
         nums = (rmin, rmax, w, h, self.obstacle_gap, self.robot_radius, self.target_radius)
@@ -273,8 +273,8 @@ class WorkspaceConfig:
         for name in ("obstacle_gap", "robot_radius", "target_radius", "clearance", "margin", "min_start_target"):
             if getattr(self, name) < 0:
                 raise JaxnavError(f"{name}: must be >= 0, got {getattr(self, name)}")
-        if self.candidates < 1 or self.max_rounds < 1:
-            raise JaxnavError("candidates and max_rounds must be >= 1")
+        for name in ("candidates", "max_rounds"):
+            check_count(getattr(self, name), name)
         if self.target_max_clearance is not None:
             tmc = float(self.target_max_clearance)
             if not math.isfinite(tmc) or tmc < self.clearance:
@@ -443,6 +443,8 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
     """
     c = config or WorkspaceConfig()
     c.check()
+    if isinstance(n, (bool, np.bool_)):
+        raise JaxnavError(f"n: need an integer number of workspaces, got the bool {bool(n)}")
     try:
         n = operator.index(n)
     except TypeError:

@@ -112,7 +112,9 @@ def test_lyapunov_never_rises_while_eps_is_at_most_half_pi(scen_ws, cfg, teacher
     # Turning by more than pi/2 can walk away from the target: L rises (same compilation).
     # (Not in every episode: the RK4 stages of a robot chattering at R = d_max average
     # the backward turn with forward motion.)
-    wide = jaxnav.rollout(scen_ws, jaxnav.TeacherController(eps_max=3.0), cfg)
+    # The constructor refuses eps_max > pi/2; a tree map sets it without the check.
+    beyond = jax.tree.map(lambda _: 3.0, jaxnav.TeacherController())
+    wide = jaxnav.rollout(scen_ws, beyond, cfg)
     assert np.all(np.asarray(wide.max_abs_eps)[BLOCKED] > math.pi / 2)
     rise = np.asarray(wide.max_lyapunov_rise)
     assert np.any(rise > 1e-3), rise

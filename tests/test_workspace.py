@@ -189,15 +189,16 @@ def test_masked_slots_are_ignored_and_padded():
 
 
 def test_make_workspaces_dtype_and_per_batch_size():
-    ws = jaxnav.make_workspaces(
-        np.array([[1.0, 1.0], [2.0, 2.0]]),
-        np.array([[8.0, 8.0], [30.0, 40.0]]),
-        np.zeros((2, 0, 2)),
-        np.zeros((2, 0)),
-        size=np.array([[10.0, 10.0], [35.0, 45.0]]),
-        dtype=jnp.bfloat16,  # float16 is rejected (its range cannot hold the padding), bfloat16 is not
-    )
-    assert ws.start.dtype == jnp.bfloat16 and ws.size.dtype == jnp.bfloat16
+    with jax.enable_x64(True):
+        ws = jaxnav.make_workspaces(
+            np.array([[1.0, 1.0], [2.0, 2.0]]),
+            np.array([[8.0, 8.0], [30.0, 40.0]]),
+            np.zeros((2, 0, 2)),
+            np.zeros((2, 0)),
+            size=np.array([[10.0, 10.0], [35.0, 45.0]]),
+            dtype=jnp.float64,  # float16 and bfloat16 are refused: the integrator cannot run them
+        )
+    assert ws.start.dtype == jnp.float64 and ws.size.dtype == jnp.float64
     np.testing.assert_array_equal(np.asarray(ws.size, float), [[10.0, 10.0], [35.0, 45.0]])
 
 
