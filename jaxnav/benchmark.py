@@ -233,10 +233,10 @@ def _compiled(fun, *args, **static):
 
 
 def _rollout_fn(ws, controller, cfg, robot=None):
-    from jaxnav.integrate import _rollout_top
+    from jaxnav.integrate import UNROLL, _rollout_top
     from jaxnav.robots import PointMass
 
-    return _compiled(_rollout_top, ws, controller, cfg, PointMass() if robot is None else robot)
+    return _compiled(_rollout_top, ws, controller, cfg, PointMass() if robot is None else robot, unroll=UNROLL)
 
 
 def _final_fn(ws, controller, cfg, robot=None):

@@ -129,6 +129,10 @@ _TUNING = dict(store="cond", pack=True, devices="auto")
 # inside checkpointed blocks unrolling made the backward pass slower and its compilation
 # several times longer (measured).
 UNROLL = 2
+# Below this many episodes a rollout's run time is small against its compilation, which
+# unrolling lengthens by about half (a two-episode, width-32 MLP rollout: 8.9 s -> 5.4 s),
+# so small batches (figures, single scenarios) are not unrolled.
+UNROLL_MIN_BATCH = 256
 
 COMPILER_OPTIONS = {
     "xla_cpu_prefer_vector_width": 512,
@@ -663,9 +667,7 @@ def _rollout_impl(ws, controller, cfg, robot, remat=False, unroll=1):
 # compiler options do not apply); the other, for calls on concrete arrays, carries
 # COMPILER_OPTIONS (1.4x on the teacher rollout in an A/B run).
 _rollout_batch = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"))
-_rollout_top = jax.jit(
-    partial(_rollout_impl, unroll=UNROLL), static_argnames=("remat",), compiler_options=COMPILER_OPTIONS
-)
+_rollout_top = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"), compiler_options=COMPILER_OPTIONS)
 
 
 def _traced(tree) -> bool:
@@ -706,8 +708,11 @@ def rollout(ws: Workspace, controller, cfg: SimConfig, robot=None, *, remat=Fals
     robot = PointMass() if robot is None else robot
     check_inputs(ws, cfg, robot)
     remat = remat if isinstance(remat, bool) else int(remat)
-    run = _rollout_batch if _traced((ws, controller, cfg, robot)) else _rollout_top
-    out = run(ws, controller, cfg, robot, remat=remat)
+    if _traced((ws, controller, cfg, robot)):
+        out = _rollout_batch(ws, controller, cfg, robot, remat=remat)
+    else:
+        unroll = UNROLL if ws.batch_size >= UNROLL_MIN_BATCH else 1
+        out = _rollout_top(ws, controller, cfg, robot, remat=remat, unroll=unroll)
     every = cfg.save_every or cfg.steps
     times = jnp.arange(cfg.steps // every + 1, dtype=ws.start.dtype) * every * jnp.asarray(cfg.dt, ws.start.dtype)
     return RolloutOutput(times=times, **out)
