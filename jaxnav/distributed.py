@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from jaxnav.errors import JaxnavError
-from jaxnav.evaluate import EPISODE_FIELDS, evaluate_arrays
+from jaxnav.evaluate import CHUNK_SIZE, EPISODE_FIELDS, evaluate_arrays
 from jaxnav.metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
 from jaxnav.workspace import WorkspaceConfig, sample_workspaces
 
@@ -62,7 +62,7 @@ def evaluate_distributed(
     cfg,
     robot=None,
     *,
-    chunk_size: int = 8192,
+    chunk_size: int = CHUNK_SIZE,
     progress=None,
     lyapunov_tol: float = LYAPUNOV_TOL,
 ) -> Summary:

@@ -19,6 +19,12 @@ from jaxnav.metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
 from jaxnav.robots import PointMass
 from jaxnav.workspace import Workspace
 
+# Episodes per compiled call. Small chunks of length-sorted episodes stop close to their
+# typical episode's end (default sampler, teacher, 10,000 episodes on 2 cores: 4,555
+# episodes/s in 8,192-episode chunks in the given order, 8,343 sorted in chunks of
+# 2,048, 9,122 in chunks of 1,024), and keep the working set in cache.
+CHUNK_SIZE = 1024
+
 EPISODE_FIELDS = (
     "status",
     "time",
@@ -76,10 +82,11 @@ def evaluate_arrays(
     cfg: SimConfig,
     robot=None,
     *,
-    chunk_size: int = 8192,
+    chunk_size: int = CHUNK_SIZE,
     progress=None,
     on_chunk=None,
     load_chunk=None,
+    length_aware: bool = True,
 ) -> dict:
     """Runs every episode of `ws` to its end and returns per-episode NumPy arrays.
 
@@ -87,14 +94,25 @@ def evaluate_arrays(
     run by one jit-compiled call, so memory stays bounded whatever `B` is. With
     several local devices each chunk is sharded over them along the batch axis.
 
+    A chunk runs until its slowest episode has ended, and under eq. (2) an episode
+    lasts about `t* = d0 (d0 - rT) / (v0 rT)`, which grows like `d0^2`. So by default
+    the episodes are run in order of their start-target distance `d0` (shortest
+    first) and the results put back in the given order: each chunk then holds
+    episodes of similar length and stops soon after its typical one. Episodes are
+    independent of their chunk-mates, so the per-episode results are bit-identical
+    to `length_aware=False`; only the time differs.
+
     Args:
         ws, controller, cfg, robot: as for `rollout`.
-        chunk_size: the most episodes per compiled call; the batch is cut into
+        chunk_size: the most episodes per compiled call (None: `CHUNK_SIZE`); the batch is cut into
             `ceil(B / chunk_size)` equal chunks, each rounded up to a multiple of the device count.
         progress: None, True (print to stderr) or a callable `(done, total)`.
         on_chunk: optional `(index, lo, hi, arrays) -> None` called after each computed chunk.
         load_chunk: optional `(index, lo, hi) -> arrays or None`; a chunk it returns is
             taken as done and not computed (how resumable runs skip finished work).
+            With `length_aware`, `lo:hi` index the episodes sorted by `d0` (a
+            deterministic order, so a rerun cuts the same chunks).
+        length_aware: run the episodes in order of `d0` (see above).
 
     Returns:
         A dict of `[B]` arrays named as in `EPISODE_FIELDS`.
@@ -103,6 +121,7 @@ def evaluate_arrays(
     if isinstance(cfg, SimConfig):
         cfg = cfg.replace(save_every=0)  # no trajectory is kept, so its spacing must not matter
     check_inputs(ws, cfg, robot)
+    chunk_size = CHUNK_SIZE if chunk_size is None else chunk_size
     if int(chunk_size) < 1:
         raise JaxnavError(f"chunk_size: need >= 1, got {chunk_size}")
     b = ws.batch_size
@@ -117,6 +136,9 @@ def evaluate_arrays(
         progress = Progress()
     out = {k: [] for k in EPISODE_FIELDS}
     host = [np.asarray(leaf) for leaf in ws]
+    order = run_order(host[0], host[1]) if length_aware else None
+    if order is not None:
+        host = [leaf[order] for leaf in host]
     n_chunks = -(-b // size)
     for i in range(n_chunks):
         lo, hi = i * size, min(b, (i + 1) * size)
@@ -133,7 +155,28 @@ def evaluate_arrays(
             out[k].append(res[k])
         if progress:
             progress(hi, b)
-    return {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in out.items()}
+    arrays = {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in out.items()}
+    if order is not None and b:
+        for k, v in arrays.items():
+            given = np.empty_like(v)
+            given[order] = v
+            arrays[k] = given
+    return arrays
+
+
+def run_order(start, target) -> np.ndarray:
+    """Episode indices sorted by start-target distance `d0` (stable; NumPy, on the host).
+
+    Args:
+        start: `[B, 2]` start positions.
+        target: `[B, 2]` target positions.
+
+    Returns:
+        `[B]` int64 permutation: `order[j]` is the episode run in position `j`.
+    """
+    start, target = np.asarray(start, np.float64), np.asarray(target, np.float64)
+    d0 = np.hypot(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])
+    return np.argsort(d0, kind="stable")
 
 
 def evaluate(
@@ -142,7 +185,7 @@ def evaluate(
     cfg: SimConfig,
     robot=None,
     *,
-    chunk_size: int = 8192,
+    chunk_size: int = CHUNK_SIZE,
     progress=None,
     lyapunov_tol: float = LYAPUNOV_TOL,
 ) -> Summary:

@@ -17,7 +17,7 @@ import jax
 import numpy as np
 
 from jaxnav.errors import JaxnavError
-from jaxnav.evaluate import EPISODE_FIELDS, evaluate_arrays
+from jaxnav.evaluate import CHUNK_SIZE, EPISODE_FIELDS, evaluate_arrays
 from jaxnav.io import load_npz, read_json, save_npz, write_json
 from jaxnav.metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
 from jaxnav.robots import PointMass
@@ -34,6 +34,15 @@ def fingerprint(*trees) -> str:
             h.update(f"{a.dtype}{a.shape}".encode())
             h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()[:16]
+
+
+def run_fingerprint(ws, controller, cfg, robot, chunk_size: int) -> str:
+    """The fingerprint of a resumable evaluation: its inputs, chunking and device count.
+
+    "d0-order" stands for the order in which `evaluate_arrays` runs the episodes
+    (sorted by `d0`): chunk files hold rows of that order.
+    """
+    return fingerprint(tuple(ws), controller, cfg, robot, int(chunk_size), jax.local_device_count(), "d0-order")
 
 
 class RunDir:
@@ -99,7 +108,7 @@ def evaluate_resumable(
     robot=None,
     *,
     run_dir,
-    chunk_size: int = 8192,
+    chunk_size: int = CHUNK_SIZE,
     progress=None,
     lyapunov_tol: float = LYAPUNOV_TOL,
 ) -> Summary:
@@ -116,7 +125,7 @@ def evaluate_resumable(
         JaxnavError: for bad input, or if `run_dir` holds a different run.
     """
     robot = PointMass() if robot is None else robot
-    fp = fingerprint(tuple(ws), controller, cfg, robot, int(chunk_size), jax.local_device_count())
+    fp = run_fingerprint(ws, controller, cfg, robot, chunk_size)
     run = RunDir(run_dir, fp, {"episodes": ws.batch_size, "chunk_size": int(chunk_size)})
     arrays = evaluate_arrays(
         ws, controller, cfg, robot, chunk_size=chunk_size, progress=progress, on_chunk=run.save, load_chunk=run.load

@@ -764,7 +764,7 @@ def evaluate_suite(
     split: str = "test",
     horizon_factor: float = 2.0,
     base: SimConfig | None = None,
-    chunk_size: int = 8192,
+    chunk_size: int | None = None,
     progress: bool = False,
     stream=None,
 ) -> SuiteResult:
@@ -786,7 +786,7 @@ def evaluate_suite(
         horizon_factor: horizon in multiples of the slowest obstacle-free `t*` (> 0).
         base: the `SimConfig` whose `dt`, `d_max` (and anything but the suite's
             radii, `v0`, `steps` and `walls`) are used; default `SimConfig()`.
-        chunk_size: episodes per compiled call.
+        chunk_size: episodes per compiled call (None: `jaxnav.evaluate.CHUNK_SIZE`).
         progress: print a line per suite, entry and chunk to `stream` (default stderr).
         stream: where progress goes.
 

@@ -16,7 +16,7 @@ import jaxnav
 import jaxnav.io
 from jaxnav import distributed
 from jaxnav.evaluate import EPISODE_FIELDS
-from jaxnav.resume import RunDir, evaluate_resumable, fingerprint
+from jaxnav.resume import RunDir, evaluate_resumable, run_fingerprint
 
 HELPERS = Path(__file__).parent / "helpers"
 
@@ -102,7 +102,7 @@ def test_resume_in_process_and_mismatch_refused(tmp_path):
     assert (
         RunDir(
             tmp_path,
-            fingerprint(tuple(ws), jaxnav.TeacherController(), cfg, jaxnav.PointMass(), 8, jax.local_device_count()),
+            run_fingerprint(ws, jaxnav.TeacherController(), cfg, jaxnav.PointMass(), 8),
         ).done()
         == 3
     )
