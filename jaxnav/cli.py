@@ -46,7 +46,7 @@ from jaxnav.checks import check_eps_max
 from jaxnav.config import SimConfig, horizon_steps, obstacle_free_time
 from jaxnav.controllers import APFController, TeacherController, strong_leaves
 from jaxnav.errors import JaxnavError
-from jaxnav.evaluate import evaluate
+from jaxnav.evaluate import CHUNK_SIZE, evaluate
 from jaxnav.finetune import TUNE_CHOICES
 from jaxnav.integrate import rollout
 from jaxnav.robots import PointMass, RPArm
@@ -475,7 +475,7 @@ def _add_robot_args(p, *, default: str | None = "point", robot_help: str = "poin
 # ----------------------------------------------------------------------------- evaluate
 
 
-def _add_chunk_arg(p, default: int = 8192) -> None:
+def _add_chunk_arg(p, default: int = CHUNK_SIZE) -> None:
     p.add_argument(
         "--chunk-size",
         type=_int_at_least(1),
