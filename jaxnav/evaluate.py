@@ -12,8 +12,8 @@ import numpy as np
 from jax.sharding import AxisType, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from jaxnav.checks import check_count
 from jaxnav.config import SimConfig
-from jaxnav.errors import JaxnavError
 from jaxnav.integrate import check_inputs, final_episode
 from jaxnav.metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
 from jaxnav.robots import PointMass
@@ -121,13 +121,11 @@ def evaluate_arrays(
     if isinstance(cfg, SimConfig):
         cfg = cfg.replace(save_every=0)  # no trajectory is kept, so its spacing must not matter
     check_inputs(ws, cfg, robot)
-    chunk_size = CHUNK_SIZE if chunk_size is None else chunk_size
-    if int(chunk_size) < 1:
-        raise JaxnavError(f"chunk_size: need >= 1, got {chunk_size}")
+    chunk_size = CHUNK_SIZE if chunk_size is None else check_count(chunk_size, "chunk_size")
     b = ws.batch_size
     n_dev = jax.local_device_count()
-    # As many chunks as `chunk_size` needs, made equal: 10,000 episodes run as 2 x 5,000,
-    # not 8,192 + 1,808 padded to 8,192.
+    # As many chunks as `chunk_size` needs, made equal: 10,000 episodes in chunks of at
+    # most 1,024 run as 10 x 1,000, not 9 x 1,024 + 784 padded to 1,024.
     n_chunks = -(-b // int(chunk_size))
     size = -(-b // n_chunks)
     size = -(-size // n_dev) * n_dev

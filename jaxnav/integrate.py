@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_batching import custom_vmap
 
+from jaxnav.checks import check_dtype
 from jaxnav.config import SimConfig, obstacle_free_time
 from jaxnav.errors import JaxnavError
 from jaxnav.observe import clearance_offset
@@ -645,6 +646,7 @@ def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
         raise JaxnavError(f"ws: expected a jaxnav.Workspace, got {type(ws).__name__}")
     if not isinstance(cfg, SimConfig):
         raise JaxnavError(f"cfg: expected a jaxnav.SimConfig, got {type(cfg).__name__}")
+    check_dtype(ws.start.dtype, "ws.start")
     cfg.validate()
     if _traced((ws, cfg)):
         return

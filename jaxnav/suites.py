@@ -524,6 +524,8 @@ def sample_suite(name: str | Suite, key, n: int, *, split: str = "test") -> Work
     """
     s = get_suite(name)
     k = split_key(s, key, split)
+    if isinstance(n, bool):
+        raise JaxnavError(f"n: need an integer number of worlds, got the bool {n}")
     try:
         n = operator.index(n)
     except TypeError:

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav.checks import check_count
 from jaxnav.config import SimConfig, horizon_steps
 from jaxnav.errors import JaxnavError
 from jaxnav.evaluate import _final_batch, evaluate
@@ -136,6 +137,7 @@ def sweep(
     if unknown:
         raise JaxnavError(f"controller: {unknown} not among {sorted(controllers)}")
     points = expand_grid(grid)
+    check_count(n, "n")
     if n < 1:
         raise JaxnavError(f"n: need at least one episode per configuration, got {n}")
     t0 = time.perf_counter()
