@@ -14,16 +14,18 @@ from jax.sharding import PartitionSpec as P
 
 from jaxnav.checks import check_count
 from jaxnav.config import SimConfig
-from jaxnav.integrate import check_inputs, final_episode
+from jaxnav.integrate import check_inputs, final_episode, simulate
 from jaxnav.metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
 from jaxnav.robots import PointMass
 from jaxnav.workspace import Workspace
 
-# Episodes per compiled call. Small chunks of length-sorted episodes stop close to their
-# typical episode's end (default sampler, teacher, 10,000 episodes on 2 cores: 4,555
-# episodes/s in 8,192-episode chunks in the given order, 8,343 sorted in chunks of
-# 2,048, 9,122 in chunks of 1,024), and keep the working set in cache.
-CHUNK_SIZE = 1024
+# Episodes per compiled call (a queue), and the lanes that run them. A lane whose
+# episode has ended takes the next one, so no lane waits for a chunk's slowest episode
+# (default sampler, 10,000 episodes on 2 cores: teacher 4,395 -> 13,116 episodes/s,
+# APF 542 -> 1,637, against 8,192-episode chunks in the given order). 1,024 lanes keep
+# the obstacle arrays of the running episodes in cache.
+CHUNK_SIZE = 16384
+SLOTS = 1024
 
 EPISODE_FIELDS = (
     "status",
@@ -41,6 +43,11 @@ EPISODE_FIELDS = (
 @partial(jax.jit, static_argnames=("block",))
 def _final_batch(ws: tuple, controller, cfg: SimConfig, robot, block: int = 64) -> dict:
     return jax.vmap(lambda w: final_episode(w, controller, cfg, robot, block=block))(ws)
+
+
+@partial(jax.jit, static_argnames=("slots", "block"))
+def _final_queue(ws: tuple, controller, cfg: SimConfig, robot, slots: int, block: int = 64) -> dict:
+    return simulate(ws, controller, cfg, robot, trajectory=False, block=block, slots=slots)
 
 
 def batch_mesh() -> jax.sharding.Mesh:
@@ -94,13 +101,16 @@ def evaluate_arrays(
     run by one jit-compiled call, so memory stays bounded whatever `B` is. With
     several local devices each chunk is sharded over them along the batch axis.
 
-    A chunk runs until its slowest episode has ended, and under eq. (2) an episode
-    lasts about `t* = d0 (d0 - rT) / (v0 rT)`, which grows like `d0^2`. So by default
-    the episodes are run in order of their start-target distance `d0` (shortest
-    first) and the results put back in the given order: each chunk then holds
-    episodes of similar length and stops soon after its typical one. Episodes are
-    independent of their chunk-mates, so the per-episode results are bit-identical
-    to `length_aware=False`; only the time differs.
+    Under eq. (2) an episode lasts about `t* = d0 (d0 - rT) / (v0 rT)`, which grows
+    like `d0^2`, and a time-out lasts the whole horizon. By default (`length_aware`)
+    a chunk is a queue run in `SLOTS` lanes: a lane whose episode has ended takes the
+    next one, and the episodes are queued longest first (by start-target distance
+    `d0`), so the last ones to finish are short. Results come back in the given
+    order. With `length_aware=False` each chunk runs all its episodes side by side
+    until the slowest has ended, in the given order. Both run the same per-episode
+    functions, compiled in other contexts: statuses agree (10,000 of 10,000 default
+    workspaces, teacher and APF), real-valued fields to float32 round-off (relative
+    differences up to about 1e-6). Each is deterministic: same inputs, same bits.
 
     Args:
         ws, controller, cfg, robot: as for `rollout`.
@@ -110,9 +120,9 @@ def evaluate_arrays(
         on_chunk: optional `(index, lo, hi, arrays) -> None` called after each computed chunk.
         load_chunk: optional `(index, lo, hi) -> arrays or None`; a chunk it returns is
             taken as done and not computed (how resumable runs skip finished work).
-            With `length_aware`, `lo:hi` index the episodes sorted by `d0` (a
-            deterministic order, so a rerun cuts the same chunks).
-        length_aware: run the episodes in order of `d0` (see above).
+            With `length_aware`, `lo:hi` index the episodes in queue order (by
+            `d0`, longest first; deterministic, so a rerun cuts the same chunks).
+        length_aware: queue the episodes in refilled lanes, longest first (see above).
 
     Returns:
         A dict of `[B]` arrays named as in `EPISODE_FIELDS`.
@@ -124,8 +134,8 @@ def evaluate_arrays(
     chunk_size = CHUNK_SIZE if chunk_size is None else check_count(chunk_size, "chunk_size")
     b = ws.batch_size
     n_dev = jax.local_device_count()
-    # As many chunks as `chunk_size` needs, made equal: 10,000 episodes in chunks of at
-    # most 1,024 run as 10 x 1,000, not 9 x 1,024 + 784 padded to 1,024.
+    # As many chunks as `chunk_size` needs, made equal: 20,000 episodes in chunks of at
+    # most 16,384 run as 2 x 10,000, not 16,384 + 3,616 padded to 16,384.
     n_chunks = -(-b // int(chunk_size))
     size = -(-b // n_chunks)
     size = -(-size // n_dev) * n_dev
@@ -134,7 +144,7 @@ def evaluate_arrays(
         progress = Progress()
     out = {k: [] for k in EPISODE_FIELDS}
     host = [np.asarray(leaf) for leaf in ws]
-    order = run_order(host[0], host[1]) if length_aware else None
+    order = run_order(host[0], host[1])[::-1] if length_aware else None
     if order is not None:
         host = [leaf[order] for leaf in host]
     n_chunks = -(-b // size)
@@ -145,7 +155,10 @@ def evaluate_arrays(
             chunk = _pad_chunk(host, lo, hi, size)
             if sharding is not None:
                 chunk = jax.device_put(chunk, sharding)
-            res = _final_batch(chunk, controller, cfg, robot)
+            if length_aware:
+                res = _final_queue(chunk, controller, cfg, robot, slots=SLOTS)
+            else:
+                res = _final_batch(chunk, controller, cfg, robot)
             res = {k: np.asarray(v)[: hi - lo] for k, v in res.items()}
             if on_chunk is not None:
                 on_chunk(i, lo, hi, res)
@@ -163,7 +176,7 @@ def evaluate_arrays(
 
 
 def run_order(start, target) -> np.ndarray:
-    """Episode indices sorted by start-target distance `d0` (stable; NumPy, on the host).
+    """Episode indices sorted by start-target distance `d0`, shortest first (stable; NumPy, on the host).
 
     Args:
         start: `[B, 2]` start positions.

@@ -477,6 +477,68 @@ def _simulate_chunk(wsT, controller, cfg: SimConfig, robot, axes, *, trajectory:
     return finish(carry, scene, cfg)
 
 
+def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block: int) -> dict:
+    """Runs a queue of episodes (batch axis first) in `slots` lanes, to their ends.
+
+    A lane whose episode has ended takes the next episode of the queue at the next
+    block boundary, so a long episode keeps one lane busy instead of holding back a
+    whole chunk. Each episode is initialised, stepped and finished by the same
+    per-episode functions as in `_simulate_chunk`, with its own step count, so its
+    results are bit-identical to a run in a chunk of its own.
+    """
+    q = ws[0].shape[0]
+    s = max(1, min(int(slots), q))
+    wsT = tuple(_minor(x) for x in ws)
+    ws_axes = tuple(-1 for _ in ws)
+    init = jax.vmap(_episode_init, in_axes=(ws_axes, None, None, None), out_axes=-1)
+    step_b = jax.vmap(_episode_step, in_axes=(-1, -1, -1, None, None, None), out_axes=-1)
+    finish = jax.vmap(_episode_finish, in_axes=(-1, -1, None), out_axes=0)
+    blk = max(1, min(int(block), cfg.steps))
+    # Episodes start at block boundaries, so only a horizon that is not a multiple of the
+    # block needs a per-step check that stops an episode at `cfg.steps`.
+    ragged = cfg.steps % blk != 0
+
+    # Every entry's scene and first carry, computed as in `_simulate_chunk`; lanes copy theirs.
+    queue = init(wsT, controller, cfg, robot)
+
+    def load(idx):  # the scenes and carries of entries `idx` (`q`: none, entry 0 made idle by the caller)
+        return jax.tree.map(lambda x: jnp.take(x, jnp.minimum(idx, q - 1), axis=-1), queue)
+
+    def select(pred, a, b):
+        return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+    idx = jnp.arange(s, dtype=jnp.int32)
+    scene, carry = load(idx)
+    shapes = jax.eval_shape(lambda sc, c: finish(c, sc, cfg), scene, carry)
+    out = {k: jnp.zeros((q,) + a.shape[1:], a.dtype) for k, a in shapes.items()}
+
+    def body(state):
+        idx, i, scene, c, nxt, out = state
+
+        def step(c, j):
+            c1 = step_b(c, i + j, scene, controller, cfg, robot)
+            return select(i + j < cfg.steps, c1, c) if ragged else c1
+
+        c = _scan_steps(step, c, 0, blk, False)
+        i = i + blk
+        ended = (c.status != Status.TIMEOUT) | (i >= cfg.steps)
+        res = finish(c, scene, cfg)
+        dest = jnp.where(ended & (idx < q), idx, q)  # `q`: out of range, dropped
+        out = {k: v.at[dest].set(res[k], mode="drop") for k, v in out.items()}
+        # Ended lanes (idle ones included) take the next entries of the queue, in lane order.
+        rank = jnp.cumsum(ended.astype(jnp.int32)) - 1
+        idx = jnp.where(ended, jnp.minimum(nxt + rank, q), idx)
+        nxt = jnp.minimum(nxt + jnp.sum(ended.astype(jnp.int32)), q)
+        fresh_scene, fresh = load(idx)
+        scene, c = select(ended, fresh_scene, scene), select(ended, fresh, c)
+        c = c._replace(status=jnp.where(idx < q, c.status, jnp.int32(Status.REACHED)))  # idle lanes stay frozen
+        return idx, jnp.where(ended, 0, i), scene, c, nxt, out
+
+    state = (idx, jnp.zeros((s,), jnp.int32), scene, carry, jnp.int32(s), out)
+    *_, out = jax.lax.while_loop(lambda st: jnp.any(st[0] < q), body, state)
+    return out
+
+
 def _pad_batch(tree, flags, size: int):
     """Pads batched leaves (batch axis first) to `size` rows by repeating row 0."""
 
@@ -488,9 +550,13 @@ def _pad_batch(tree, flags, size: int):
     return jax.tree.map(pad, tree, flags)
 
 
-def _simulate_local(args, flags, *, trajectory: bool, remat, block: int, chunk: int | None, unroll: int) -> dict:
-    """`simulate` on one device: chunks of the batch, run one after the other."""
+def _simulate_local(
+    args, flags, *, trajectory: bool, remat, block: int, chunk: int | None, unroll: int, slots: int | None = None
+) -> dict:
+    """`simulate` on one device: chunks of the batch, run one after the other, or lanes refilled."""
     ws, controller, cfg, robot = args
+    if slots is not None:
+        return _simulate_refill(ws, controller, cfg, robot, slots=slots, block=block)
     b = ws[0].shape[0]
     k = ws[3].shape[1] + (0 if isinstance(robot, PointMass) else 1)
     size = chunk_size(b, k, jnp.dtype(ws[0].dtype).itemsize) if chunk is None else max(1, min(int(chunk), b))
@@ -535,6 +601,7 @@ def simulate(
     batched=None,
     chunk: int | None = None,
     unroll: int = 1,
+    slots: int | None = None,
 ) -> dict:
     """The batched driver behind `rollout`, `evaluate` and the single-episode functions.
 
@@ -555,6 +622,9 @@ def simulate(
         chunk: episodes per chunk and device (default `chunk_size(B, K)`).
         unroll: RK4 steps per iteration of the time loop where it is not rematerialised
             (same results; the top-level entry points use `UNROLL`).
+        slots: without `trajectory` and with only the workspaces batched: run the
+            batch as a queue in this many lanes, each lane taking the next episode
+            once its own has ended (same per-episode results, no chunks).
 
     Returns:
         A dict of per-episode arrays with the leading batch axis (the fields of
@@ -565,8 +635,17 @@ def simulate(
     args = (ws, controller, cfg, robot)
     if batched is None:
         batched = (tuple(True for _ in ws),) + tuple(jax.tree.map(lambda _: False, a) for a in args[1:])
+    if slots is not None and (trajectory or any(jax.tree.leaves(batched[1:]))):
+        raise JaxnavError("slots: only for runs without trajectory whose batch is the workspaces alone")
     local = partial(
-        _simulate_local, flags=batched, trajectory=trajectory, remat=remat, block=block, chunk=chunk, unroll=unroll
+        _simulate_local,
+        flags=batched,
+        trajectory=trajectory,
+        remat=remat,
+        block=block,
+        chunk=chunk,
+        unroll=unroll,
+        slots=slots,
     )
     b = ws[0].shape[0]
     devices = _devices_for(b)

@@ -1,4 +1,4 @@
-"""`evaluate_arrays` runs episodes sorted by start-target distance: same bits, given order back."""
+"""`evaluate_arrays` runs episodes as a queue in refilled lanes, longest first, and gives them back in order."""
 
 import jax
 import numpy as np
@@ -6,10 +6,24 @@ import pytest
 
 import jaxnav
 from jaxnav.evaluate import EPISODE_FIELDS, evaluate_arrays, run_order
+from jaxnav.integrate import simulate
+
+# The two drivers run the same per-episode functions, compiled in other contexts: the
+# statuses agree exactly, the real-valued fields to float32 round-off.
+EXACT = ("status",)
+ROUND_OFF = tuple(k for k in EPISODE_FIELDS if k not in EXACT)
 
 
 def _ws(n=40, seed=3):
     return jaxnav.sample_workspaces(jax.random.key(seed), n, jaxnav.WorkspaceConfig(n_obstacles=(2, 6)))
+
+
+def _same(a, b):
+    for k in EXACT:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    for k in ROUND_OFF:
+        # max_lyapunov_rise is a difference of two nearly equal numbers (of order 1): absolute round-off.
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-5, atol=1e-9 if k == "max_lyapunov_rise" else 0, err_msg=k)
 
 
 def test_run_order_sorts_by_start_target_distance():
@@ -21,31 +35,50 @@ def test_run_order_sorts_by_start_target_distance():
 
 
 @pytest.mark.parametrize("controller", [jaxnav.TeacherController(), jaxnav.APFController()], ids=["teacher", "apf"])
-def test_length_aware_is_bit_identical_in_the_given_order(controller):
+def test_queue_equals_chunks_in_the_given_order(controller):
     ws = _ws()
     cfg = jaxnav.SimConfig(steps=1500, save_every=0)
-    # Chunks of 8 over 40 episodes: the sorted run cuts other chunks than the given one.
     plain = evaluate_arrays(ws, controller, cfg, chunk_size=8, length_aware=False)
-    aware = evaluate_arrays(ws, controller, cfg, chunk_size=8)
-    for k in EPISODE_FIELDS:
-        np.testing.assert_array_equal(aware[k], plain[k], err_msg=k)
-    # The episodes' own d0 comes back in the given order, so nothing was left permuted.
+    queued = evaluate_arrays(ws, controller, cfg, chunk_size=16)
+    _same(queued, plain)
+    # d0 comes back in the given order, so nothing was left permuted.
     d0 = np.hypot(*(np.asarray(ws.target) - np.asarray(ws.start)).T)
-    np.testing.assert_allclose(aware["d0"], d0, rtol=1e-6)
-    assert not np.all(np.diff(aware["d0"]) >= 0)  # the given order is not the sorted one
+    np.testing.assert_allclose(queued["d0"], d0, rtol=1e-6)
+    assert not np.all(np.diff(queued["d0"]) >= 0)  # the given order is not a sorted one
 
 
-def test_length_aware_is_bit_identical_for_the_arm():
+@pytest.mark.parametrize("steps", [1024, 1500], ids=["whole-blocks", "ragged-horizon"])
+def test_few_lanes_refilled_many_times(steps):
+    """4 lanes for 30 episodes: each lane runs several episodes one after the other, some time out."""
+    ws = _ws(30, seed=7)
+    cfg = jaxnav.SimConfig(steps=steps, save_every=0)
+    ctl = jaxnav.TeacherController()
+    robot = jaxnav.PointMass()
+    ref = evaluate_arrays(ws, ctl, cfg, length_aware=False)
+    out = jax.jit(lambda w: simulate(w, ctl, cfg, robot, trajectory=False, slots=4))(tuple(ws))
+    out = {k: np.asarray(v) for k, v in out.items()}
+    _same(out, ref)
+    assert (ref["status"] == jaxnav.Status.TIMEOUT).any()  # a horizon short enough to cut some episodes
+    assert (ref["status"] == jaxnav.Status.REACHED).any()
+
+
+def test_queue_equals_chunks_for_the_arm():
     arm = jaxnav.RPArm(r1=5.0, r_max=30.0, base=(0.0, 0.0))
     ws = jaxnav.sample_workspaces(jax.random.key(4), 24, jaxnav.WorkspaceConfig(n_obstacles=(2, 5)), arm=arm)
     cfg = jaxnav.SimConfig(steps=1500, save_every=0)
     plain = evaluate_arrays(ws, jaxnav.TeacherController(), cfg, robot=arm, chunk_size=8, length_aware=False)
-    aware = evaluate_arrays(ws, jaxnav.TeacherController(), cfg, robot=arm, chunk_size=8)
-    for k in EPISODE_FIELDS:
-        np.testing.assert_array_equal(aware[k], plain[k], err_msg=k)
+    queued = evaluate_arrays(ws, jaxnav.TeacherController(), cfg, robot=arm, chunk_size=10)
+    _same(queued, plain)
 
 
-def test_evaluate_summary_is_unchanged_by_the_order():
+def test_slots_refused_where_they_do_not_apply():
+    ws = _ws(4)
+    cfg = jaxnav.SimConfig(steps=64, save_every=0)
+    with pytest.raises(jaxnav.JaxnavError, match="slots"):
+        simulate(tuple(ws), jaxnav.TeacherController(), cfg, trajectory=True, slots=2)
+
+
+def test_evaluate_summary_is_unchanged_by_the_chunking():
     ws = _ws(30, seed=5)
     cfg = jaxnav.SimConfig(steps=1500, save_every=0)
     a = jaxnav.evaluate(ws, jaxnav.TeacherController(), cfg, chunk_size=7)

@@ -166,10 +166,9 @@ def test_aware_networks_save_load_and_refuse_the_wrong_width(tmp_path):
     obs = observe(jnp.array([3.0, 4.0]), jnp.array([20.0, 8.0]), jnp.array([[6.0, 4.5]]), jnp.ones((1,)),
                   jnp.ones((1,), bool), 0.25, 2.0)  # fmt: skip
     assert float(back(obs)) == float(ctl(obs))
-    wrong = tmp_path / "wrong.npz"
-    jaxnav.save_mlp(wrong, dataclasses.replace(_mlp("relative"), encoding="aware"))
-    with pytest.raises(jaxnav.JaxnavError, match="4 inputs"):
-        jaxnav.load_mlp(wrong)
+    # A 3-input network cannot be given the 4-feature encoding: refused when built.
+    with pytest.raises(jaxnav.JaxnavError, match="3 inputs, need 4"):
+        dataclasses.replace(_mlp("relative"), encoding="aware")
 
 
 def test_demonstrations_record_the_target_distance_and_see_walls():
