@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import operator
+import os
 
 import jax
 import jax.numpy as jnp
@@ -24,6 +25,10 @@ from jaxnav.errors import JaxnavError
 # The integrator's complex state packing (and XLA's CPU kernels) exist for these
 # only: float16 cannot hold the workspace padding, and bfloat16 has no complex type.
 SUPPORTED_DTYPES = ("float32", "float64")
+
+# The integrator counts steps in int32 (the scan indices and the step of every
+# state), so a larger count would overflow there, after compiling.
+MAX_STEPS = 2**31 - 1
 
 HALF_PI = math.pi / 2
 # float32(pi/2) rounds up, by 4.4e-8: a float32 controller at the limit must pass.
@@ -57,6 +62,54 @@ def check_count(value, name: str, minimum: int = 1) -> int:
     if count < minimum:
         raise JaxnavError(f"{name}: need an integer >= {minimum}, got {count}")
     return count
+
+
+def check_steps(value, name: str = "steps") -> int:
+    """A step count: an integer in `[1, MAX_STEPS]`, the range of the integrator's int32 step counter.
+
+    Returns:
+        The value as an `int`.
+    """
+    count = check_count(value, name, 1)
+    if count > MAX_STEPS:
+        raise JaxnavError(f"{name}: {count:,} steps is more than the {MAX_STEPS:,} that the integrator counts (int32)")
+    return count
+
+
+def available_memory() -> int | None:
+    """Bytes of memory a new allocation can get: `MemAvailable` where the kernel reports it, else the
+    physical memory; None where neither is known."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def check_memory(nbytes: int, what: str, hint: str = "") -> None:
+    """Refuses a request whose arrays would not fit in the memory available now.
+
+    Args:
+        nbytes: the estimated size of the arrays, bytes.
+        what: what needs them, for the message (it names the options or arguments).
+        hint: how to make the request smaller, appended to the message.
+
+    Raises:
+        JaxnavError: with both sizes in GB, when `nbytes` exceeds `available_memory()`.
+    """
+    available = available_memory()
+    if available is None or nbytes <= available:
+        return
+    more = f"; {hint}" if hint else ""
+    raise JaxnavError(
+        f"{what}: needs about {nbytes / 1e9:,.1f} GB of memory, more than the {available / 1e9:,.1f} GB available{more}"
+    )
 
 
 def check_dtype(dtype, name: str = "dtype") -> jnp.dtype:

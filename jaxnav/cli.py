@@ -12,10 +12,17 @@ Commands:
                       and resumable; DIR/sweep.csv, sweep.json and plots.
     jaxnav finetune   gradient fine-tuning of a saved MLP controller through differentiable
                       rollouts, evaluated before and after on held-out workspaces.
-    (teach, train, record: the neural controller's commands, from `jaxnav.cli_nn`.)
+    (teach, train, record: the neural controller's commands, from `jaxnav.cli_nn`;
+    suite from `jaxnav.cli_suite`; benchmark from `jaxnav.benchmark.add_parser`.)
 
-Bad arguments, and any `JaxnavError` from the library, print one line
-`jaxnav: error: <message>` on stderr and exit with status 2, no traceback.
+Every command goes through one parser (`build_parser`) and one handler (`main`):
+bad arguments, and any `JaxnavError` from the library, print one line
+`jaxnav: error: <message>` on stderr and exit with status 2, no traceback. A
+command refuses what it can before any work: it builds and checks its configs,
+checks step counts and horizons against the integrator's counter
+(`_check_horizon_bound`) and array sizes against the memory available
+(`_check_sampling_memory`, `_check_trajectory_memory`), loads its networks, and
+then probes its output (`io.probe_output`), all before it samples or simulates.
 
 Adding a command: write `_add_<name>(subparsers)` (which builds its parser and
 calls `set_defaults(func=_cmd_<name>)`) and `_cmd_<name>(args) -> int`, and list
@@ -42,8 +49,8 @@ import numpy as np
 
 import jaxnav
 from jaxnav import io, plot
-from jaxnav.checks import check_eps_max
-from jaxnav.config import SimConfig, horizon_steps, obstacle_free_time
+from jaxnav.checks import MAX_STEPS, check_eps_max, check_memory
+from jaxnav.config import SimConfig, check_horizon, horizon_steps, obstacle_free_time, trajectory_bytes
 from jaxnav.controllers import APFController, TeacherController, strong_leaves
 from jaxnav.errors import JaxnavError
 from jaxnav.evaluate import CHUNK_SIZE, evaluate
@@ -95,6 +102,16 @@ def _int_at_least(lo: int):
         return value
 
     return parse
+
+
+def _steps(text: str) -> int:
+    """A step count in [1, MAX_STEPS]: the integrator counts steps in int32."""
+    value = _int_at_least(1)(text)
+    if value > MAX_STEPS:
+        raise argparse.ArgumentTypeError(
+            f"need at most {MAX_STEPS:,} steps (the integrator counts in int32), got {value:,}"
+        )
+    return value
 
 
 def _seed(text: str) -> int:
@@ -335,6 +352,59 @@ def choose_steps(args, ws, cfg: SimConfig) -> SimConfig:
     return cfg.replace(steps=steps)
 
 
+# ----------------------------------------------------------------------------- checks before the work
+
+_STEPS_HINT = "take a larger --dt, a smaller --horizon-factor or a fixed --steps"
+
+
+def _check_horizon_bound(args, wcfg: WorkspaceConfig, *, dt, v0, target_radius, multiple: int = 1) -> int:
+    """Without --steps, refuses a horizon that overflows the step counter before any workspace is drawn.
+
+    The bound is the horizon of the closest start and target that sampling allows
+    (`min_start_target` apart, `t*` grows with the distance): if even that one is too
+    long, every draw is. Longer draws are caught by `horizon_steps` after sampling.
+
+    Returns:
+        `--steps` if given, else the bound: the fewest steps the chosen horizon can have.
+    """
+    if getattr(args, "steps", None) is not None:
+        return args.steps
+    d0 = float(wcfg.min_start_target)
+    t_star = max(0.0, float(obstacle_free_time(d0, float(v0), float(target_radius))))
+    seconds = args.horizon_factor * t_star
+    what = f"--horizon-factor {args.horizon_factor:g} x t* = {t_star:.4g} s of the closest start and target"
+    check_horizon(seconds, float(dt), multiple, what, hint=_STEPS_HINT)
+    return max(1, math.ceil(max(1.0, seconds / float(dt)) / multiple) * multiple)
+
+
+def _workspace_bytes(k: int) -> int:
+    """Bytes of one float32 workspace with `k` obstacle slots: start, target, size, centres, radii, mask."""
+    return (6 + 3 * int(k)) * 4 + int(k)
+
+
+# Per-episode result arrays (`jaxnav.Episodes`: eleven 4-byte fields) that evaluate keeps until it writes.
+_EPISODE_BYTES = 11 * 4
+
+
+def _check_sampling_memory(n: int, k: int, what: str, per_episode: int = 0) -> None:
+    """Refuses `n` workspaces of `k` obstacle slots (and `per_episode` bytes of results each)
+    that would not fit in memory.
+
+    The sampler draws in blocks and then joins them, so the workspaces exist twice for a moment.
+    """
+    check_memory(n * (2 * _workspace_bytes(k) + per_episode), what, hint="take a smaller --n")
+
+
+def _check_trajectory_memory(n: int, cfg: SimConfig, arm: bool, controllers: int = 1) -> None:
+    """Refuses saved trajectories (positions, turn angles and the arm's joints) that would not fit in memory."""
+    floats = 5 if arm else 3
+    check_memory(
+        controllers * trajectory_bytes(n, cfg, floats),
+        f"trajectories of {n} episode{'s' * (n != 1)} x {cfg.steps:,} steps saved every {cfg.save_every}",
+        hint="take a larger --save-every or fewer --steps",
+    )
+
+
 # ----------------------------------------------------------------------------- shared options
 
 
@@ -382,7 +452,7 @@ def _add_sim_args(p, *, grid: bool = False, steps: bool = True) -> None:
     if steps:
         g.add_argument(
             "--steps",
-            type=_int_at_least(1),
+            type=_steps,
             default=None,
             metavar="T",
             help="RK4 steps (default: sized from the obstacle-free time t*, see --horizon-factor)",
@@ -556,18 +626,8 @@ def _versions() -> dict:
     )
 
 
-def _check_out_dir(path: Path) -> Path:
-    """Rejects an output directory that is a file or lies under one (before any work is done)."""
-    for p in (path, *path.parents):
-        if p.exists():
-            if not p.is_dir():
-                raise JaxnavError(f"--out: {p} exists and is not a directory")
-            break
-    return path
-
-
 def _make_out_dir(path: Path) -> Path:
-    """Creates the output directory (once the inputs have been checked)."""
+    """Creates the output directory again, should it have been removed since `io.probe_output` made it."""
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -578,6 +638,8 @@ def _make_out_dir(path: Path) -> Path:
 def _check_scale_out(args) -> None:
     """Rejects inconsistent scale-out flags, before anything (JAX included) is started."""
     dist = (args.coordinator, args.num_processes, args.process_id)
+    if args.n % args.shares:
+        raise JaxnavError(f"--shares: {args.shares} does not divide --n {args.n}")
     if not args.distributed:
         if any(v is not None for v in dist):
             raise JaxnavError("--coordinator, --num-processes and --process-id go with --distributed")
@@ -601,13 +663,19 @@ def _check_scale_out(args) -> None:
 def _cmd_evaluate(args) -> int:
     _check_scale_out(args)
     _check_params(args, [args.controller])
-    out_dir = _check_out_dir(args.out)
+    out_dir = args.out
+    cfg, wcfg = make_sim_config(args), make_workspace_config(args)
+    _check_horizon_bound(args, wcfg, dt=cfg.dt, v0=cfg.v0, target_radius=cfg.target_radius)
+    _check_sampling_memory(args.n, wcfg.n_obstacles[1], f"--n {args.n:,}", per_episode=_EPISODE_BYTES)
     if args.distributed:  # before any other JAX call (loading --params included)
         from jaxnav import distributed
 
+        if args.process_id in (None, 0):  # process 0 writes the files (None: the launcher decides)
+            io.probe_output(out_dir)
         distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     controller, robot = make_controller(args), make_robot(args)
-    cfg, wcfg = make_sim_config(args), make_workspace_config(args)
+    if not args.distributed:
+        io.probe_output(out_dir)
     if args.distributed:
         return _evaluate_distributed(args, out_dir, controller, robot, cfg, wcfg)
     ws = sample(args, robot, wcfg, shares=args.shares)
@@ -796,22 +864,28 @@ def _plot_robot(args) -> None:
         raise JaxnavError(f"--scenario {args.scenario}: a Fig. 9 scenario is for the arm (--robot arm)")
 
 
-def _plot_workspaces(args, cfg: SimConfig, robot):
-    """The workspaces to draw and a default title, from --scenario or --seed."""
+def _plot_source(args) -> None:
+    """Checks --scenario against --seed, --n and --obstacles, and sets --n and --obstacles for --seed."""
     if (args.scenario is None) == (args.seed is None):
         raise JaxnavError("plot: give either --scenario NAME or --seed S (with --n and --obstacles)")
     if args.scenario is not None:
         if args.n is not None or args.obstacles is not None:
             raise JaxnavError("plot: --n and --obstacles go with --seed, not with --scenario")
+        return
+    args.n = PLOT_N if args.n is None else args.n
+    args.obstacles = _WS.n_obstacles if args.obstacles is None else args.obstacles
+    if args.n > MAX_PANELS:
+        raise JaxnavError(f"--n: plot draws at most {MAX_PANELS} workspaces, got {args.n}")
+
+
+def _plot_workspaces(args, cfg: SimConfig, robot):
+    """The workspaces to draw and a default title, from --scenario or --seed (checked by `_plot_source`)."""
+    if args.scenario is not None:
         if args.scenario in plot.FIG9:
             s = plot.fig9_scenarios(cfg)[args.scenario]
             return s.workspace, f"Fig. 9{s.caption}"
         s = plot.fig7_scenarios(cfg)[args.scenario]
         return s.workspace, f"Fig. 7{s.caption}"
-    args.n = PLOT_N if args.n is None else args.n
-    args.obstacles = _WS.n_obstacles if args.obstacles is None else args.obstacles
-    if args.n > MAX_PANELS:
-        raise JaxnavError(f"--n: plot draws at most {MAX_PANELS} workspaces, got {args.n}")
     ws = sample(args, robot, make_workspace_config(args))
     lo, hi = args.obstacles
     arm = f", RP arm r1 = {robot.r1:g}, r_max = {robot.r_max:g}" if isinstance(robot, RPArm) else ""
@@ -821,17 +895,26 @@ def _plot_workspaces(args, cfg: SimConfig, robot):
 def _cmd_plot(args) -> int:
     if args.out.suffix.lower() not in PLOT_SUFFIXES:
         raise JaxnavError(f"--out: the image must end in {', '.join(PLOT_SUFFIXES)}, got {args.out.name!r}")
-    parent = _check_out_dir(args.out.parent)
     _plot_robot(args)
     _check_params(args, args.controller)
     if args.instants is not None and args.robot != "arm":
         raise JaxnavError("--instants: goes with the arm (--robot arm)")
     robot = make_robot(args)
+    arm = isinstance(robot, RPArm)
     cfg = make_sim_config(args, save_every=args.save_every)
+    _plot_source(args)
+    if args.scenario is None:
+        _check_horizon_bound(args, make_workspace_config(args), dt=cfg.dt, v0=cfg.v0, target_radius=cfg.target_radius)
+    if args.steps is not None:
+        panels = 1 if args.scenario is not None else args.n
+        _check_trajectory_memory(panels, cfg, arm, controllers=len(args.controller))
+    controllers = {name: make_controller(args, name) for name in args.controller}
+    io.probe_output(args.out, "file")
     ws, title = _plot_workspaces(args, cfg, robot)
     robot.validate(ws, cfg)  # an arm that cannot reach the scenario fails here, before any message or work
     cfg = choose_steps(args, ws, cfg)
-    outputs = {name: rollout(ws, make_controller(args, name), cfg, robot) for name in args.controller}
+    _check_trajectory_memory(ws.batch_size, cfg, arm, controllers=len(controllers))
+    outputs = {name: rollout(ws, ctl, cfg, robot) for name, ctl in controllers.items()}
     for name, out in outputs.items():
         counts = np.bincount(np.asarray(out.status), minlength=len(jaxnav.Status))
         summary = ", ".join(f"{s.name.lower()} {counts[s]}" for s in jaxnav.Status if counts[s])
@@ -846,7 +929,7 @@ def _cmd_plot(args) -> int:
         fig = plot.scenario_figure(ws, outputs, cfg, title=title)
     else:
         fig = plot.grid_figure(ws, outputs, cfg, title=title)
-    _make_out_dir(parent)
+    _make_out_dir(args.out.parent)
     io.save_figure(fig, args.out)
     plt.close(fig)
     _info(args, f"wrote {args.out}")
@@ -994,7 +1077,7 @@ def _cmd_sweep(args) -> int:
     from jaxnav.sweep import plot_heatmap, plot_success_vs, sweep
 
     _check_params(args, args.controllers)
-    out_dir = _check_out_dir(args.out)
+    out_dir = args.out
     robot = make_robot(args)
     base = SimConfig(
         dt=_SIM.dt,
@@ -1036,8 +1119,21 @@ def _cmd_sweep(args) -> int:
     # Controllers without --eps-max (a grid axis here): their own defaults.
     plain = argparse.Namespace(params=args.params, eps_max=None)
     controllers = {name: make_controller(plain, name) for name in args.controllers}
-
-    _make_out_dir(out_dir)
+    # One horizon serves the whole grid: that of the smallest dt and v0 (the sweep rounds it to 64).
+    _check_horizon_bound(
+        args,
+        wbase,
+        dt=min(grid.get("dt", [_SIM.dt])),
+        v0=min(grid.get("v0", [_SIM.v0])),
+        target_radius=args.target_radius,
+        multiple=64,
+    )
+    settings = len(grid.get("n_obstacles", [None])) * len(grid.get("radius_range", [None]))
+    k = max(grid.get("n_obstacles", [wbase.n_obstacles[1]]))
+    _check_sampling_memory(
+        settings * args.n, k, f"--n {args.n:,} workspaces for each of {settings} obstacle setting(s)", _EPISODE_BYTES
+    )
+    io.probe_output(out_dir)
     result = sweep(
         grid,
         controllers,
@@ -1117,7 +1213,7 @@ def _add_finetune(subparsers) -> None:
     )
     g.add_argument(
         "--steps",
-        type=_int_at_least(1),
+        type=_steps,
         default=fc.steps,
         metavar="T",
         help=f"RK4 steps of each training episode (default {fc.steps})",
@@ -1213,7 +1309,7 @@ def _add_finetune(subparsers) -> None:
     )
     e.add_argument(
         "--eval-steps",
-        type=_int_at_least(1),
+        type=_steps,
         default=None,
         metavar="T",
         help="RK4 steps of the evaluation (default: sized from t*, see --horizon-factor)",
@@ -1250,7 +1346,7 @@ def _cmd_finetune(args) -> int:
     from jaxnav.finetune import FinetuneConfig, finetune, hard_workspaces, plot_history, tune_mask
     from jaxnav.netfile import load_mlp, save_mlp
 
-    out_dir = _check_out_dir(args.out)
+    out_dir = args.out
     fc = FinetuneConfig(
         iterations=args.iterations,
         batch=args.batch,
@@ -1274,7 +1370,12 @@ def _cmd_finetune(args) -> int:
     )
     cfg.validate()
     wcfg = make_workspace_config(args)
+    eval_steps = argparse.Namespace(steps=args.eval_steps, horizon_factor=args.horizon_factor)
+    _check_horizon_bound(eval_steps, wcfg, dt=cfg.dt, v0=cfg.v0, target_radius=cfg.target_radius)
+    n = args.eval_n + args.val_n + args.pool_n + fc.batch
+    _check_sampling_memory(n, wcfg.n_obstacles[1], "--eval-n, --val-n, --pool-n and --batch", 2 * _EPISODE_BYTES)
     ctl, meta = load_mlp(args.params)
+    io.probe_output(out_dir)
     ctl = strong_leaves(ctl)  # so that training and both evaluations compile once each
     train_key, eval_key = jax.random.split(jax.random.key(args.seed))
     val = None
@@ -1409,26 +1510,16 @@ def _add_reproduce(subparsers) -> None:
 def _cmd_reproduce(args) -> int:
     from jaxnav.reproduce import reproduce
 
-    out_dir = _check_out_dir(args.out)
+    out_dir = io.probe_output(args.out)
     reproduce(out_dir, preset=args.preset, seed=args.seed, progress=not args.quiet)
     print(f"jaxnav reproduce: wrote {out_dir / 'report.md'}, results.json, point_mass.csv, arm.csv, figures/")
     return 0
 
 
 def _add_benchmark(subparsers) -> None:
-    p = subparsers.add_parser(
-        "benchmark",
-        help="robot-steps per second against a vectorised NumPy implementation (jaxnav.benchmark)",
-        add_help=False,
-    )
-    p.add_argument("rest", nargs=argparse.REMAINDER, help="options of jaxnav.benchmark (see jaxnav benchmark -h)")
-    p.set_defaults(func=_cmd_benchmark)
-
-
-def _cmd_benchmark(args) -> int:
     from jaxnav import benchmark
 
-    return int(benchmark.main(args.rest) or 0)
+    benchmark.add_parser(subparsers)
 
 
 # ----------------------------------------------------------------------------- main
@@ -1453,11 +1544,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Runs the command line; returns 0, or exits with status 2 on bad input (one line on stderr)."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["benchmark"]:  # its options belong to jaxnav.benchmark's own parser
-        from jaxnav import benchmark
-
-        return int(benchmark.main(argv[1:]) or 0)
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = build_parser().parse_args(argv)
     args.argv = argv
     try:
@@ -1468,3 +1555,5 @@ def main(argv=None) -> int:
         _fail("interrupted", code=130)
     except OSError as e:
         _fail(f"{e.filename or ''}{': ' if e.filename else ''}{e.strerror or e}", code=1)
+    except OverflowError as e:  # a number beyond what a check foresaw: still one line, not a traceback
+        _fail(f"a value is too large for the simulator ({e})")

@@ -44,6 +44,12 @@ def _say(args, message: str) -> None:
         print(f"jaxnav: {message}", file=sys.stderr, flush=True)
 
 
+# Bytes that teach holds per workspace and recorded instant while it labels a chunk: the
+# rollout's position and turn angle, the eight label and feature columns, the
+# selection of the steps before the end and its copies (float32 throughout).
+TEACH_BYTES_PER_INSTANT = 16 * 4
+
+
 def _positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -74,10 +80,29 @@ def _share(text: str) -> float:
     return v
 
 
-def _check_out(path: str, flag: str = "--out") -> str:
-    d = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(d):
-        raise JaxnavError(f"{flag}: the directory {d} does not exist")
+def _cli_type(name: str):
+    """The argument type `name` of `jaxnav.cli`, looked up when an argument is parsed
+    (`jaxnav.cli` imports this module, so it cannot be imported here first)."""
+
+    def parse(text: str):
+        from jaxnav import cli
+
+        return getattr(cli, name)(text)
+
+    parse.__name__ = name.lstrip("_")
+    return parse
+
+
+_seed = _cli_type("_seed")
+_steps = _cli_type("_steps")
+_non_negative = _cli_type("_non_negative")
+
+
+def _probe(path: str, flag: str = "--out") -> str:
+    """Creates the parent directory of an output file and checks that it can be written, before any work."""
+    from jaxnav.io import probe_output
+
+    probe_output(path, "file", flag)
     return path
 
 
@@ -86,7 +111,7 @@ def _add_sim(p) -> None:
     g.add_argument("--dt", type=_positive_float, default=0.1, help="RK4 step, s (default 0.1)")
     g.add_argument("--v0", type=_positive_float, default=3.0, help="initial speed |v0| (default 3)")
     g.add_argument("--d-max", type=_positive_float, default=2.0, help="turning distance d_max (default 2)")
-    g.add_argument("--robot-radius", type=float, default=0.25, help="robot radius rt (default 0.25)")
+    g.add_argument("--robot-radius", type=_non_negative, default=0.25, help="robot radius rt (default 0.25)")
     g.add_argument("--target-radius", type=_positive_float, default=1.0, help="target radius rT (default 1)")
     g.add_argument("--obstacles", type=_positive_int, default=8, help="obstacles per workspace (default 8)")
     g.add_argument(
@@ -133,7 +158,7 @@ def _add_teach(subparsers) -> None:
         "|eps|/eps_max. --n-workspaces 10 mirrors the paper's ten recorded data sets.",
     )
     p.add_argument("--n-workspaces", type=_positive_int, default=10, help="random workspaces (default 10, the paper)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="dataset file (.npz)")
     p.add_argument(
         "--no-turn-share",
@@ -144,7 +169,7 @@ def _add_teach(subparsers) -> None:
     p.add_argument("--keep-all", action="store_true", help="no class balancing: keep every sample")
     p.add_argument("--stride", type=_positive_int, default=1, help="record every N-th step (default 1)")
     p.add_argument("--horizon-factor", type=_positive_float, default=1.5, help="horizon in slowest t* (default 1.5)")
-    p.add_argument("--steps", type=_positive_int, default=None, help="fixed horizon in steps (overrides the factor)")
+    p.add_argument("--steps", type=_steps, default=None, help="fixed horizon in steps (overrides the factor)")
     p.add_argument("--chunk", type=_positive_int, default=None, help="workspaces per compiled call (default <= 512)")
     p.add_argument("--eps-max", type=_positive_float, default=math.pi / 2, help="teacher's largest turn, rad")
     _add_sim(p)
@@ -153,21 +178,33 @@ def _add_teach(subparsers) -> None:
 
 
 def cmd_teach(args) -> int:
+    from jaxnav import cli
+    from jaxnav.checks import check_memory
     from jaxnav.controllers import TeacherController
     from jaxnav.data import label_stats, save_dataset, teacher_demonstrations
 
-    _check_out(args.out)
     check_eps_max(args.eps_max, "--eps-max")
     cfg = _sim_config(args)
     if args.steps is not None:
         if args.steps % args.stride:
             raise JaxnavError(f"--steps: {args.steps} is not a multiple of --stride {args.stride}")
         cfg = cfg.replace(steps=args.steps)
+    wcfg = _ws_config(args)
+    steps = cli._check_horizon_bound(
+        args, wcfg, dt=cfg.dt, v0=cfg.v0, target_radius=cfg.target_radius, multiple=args.stride
+    )
+    chunk = min(512, args.n_workspaces) if args.chunk is None else args.chunk
+    check_memory(
+        chunk * (steps // args.stride + 1) * TEACH_BYTES_PER_INSTANT,
+        f"teach: {chunk:,} workspaces per call x {steps:,} steps recorded every {args.stride}",
+        hint="take a smaller --chunk, a larger --stride or fewer --steps",
+    )
+    _probe(args.out)
     t0 = time.perf_counter()
     ds = teacher_demonstrations(
         jax.random.key(args.seed),
         args.n_workspaces,
-        ws_config=_ws_config(args),
+        ws_config=wcfg,
         cfg=cfg,
         horizon_factor=None if args.steps is not None else args.horizon_factor,
         stride=args.stride,
@@ -227,7 +264,7 @@ def _add_train(subparsers) -> None:
     p.add_argument("--scaling", choices=("standard", "range", "none"), default="standard", help="input scaling")
     p.add_argument("--ann2-samples", choices=("all", "turning"), default="all", help="ANN2's training samples")
     p.add_argument("--val-fraction", type=_share, default=0.2, help="episodes held out (default 0.2)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--eps-max", type=_positive_float, default=None, help="controller's eps_max (default from data)")
     p.add_argument("--plot", default=None, help="loss plot (default OUT with .loss.png)")
     p.add_argument("--curves", default=None, help="loss curves prefix for .json and .csv (default OUT stem + .loss)")
@@ -244,13 +281,13 @@ def cmd_train(args) -> int:
     from jaxnav.netfile import save_mlp
     from jaxnav.train import TrainConfig, history_rows, plot_history, save_history, train_controller
 
-    _check_out(args.out)
     plot_path = args.plot or _stem(args.out) + ".loss.png"
     curves = args.curves or _stem(args.out) + ".loss"
-    _check_out(plot_path, "--plot")
-    _check_out(curves, "--curves")
     if args.val_fraction <= 0:
         raise JaxnavError("--val-fraction: need a share in (0, 1)")
+    _probe(args.out)
+    _probe(plot_path, "--plot")
+    _probe(curves + ".json", "--curves")
     ds, meta = load_dataset(args.data, with_meta=True)
     if ds.n < 2:
         raise JaxnavError(f"--data: {args.data} holds {ds.n} samples, too few to train on")
@@ -319,7 +356,7 @@ def _add_record(subparsers) -> None:
     )
     p.add_argument("--out", required=True, help="dataset file (.npz)")
     p.add_argument("--n-workspaces", type=_positive_int, default=10, help="workspaces to drive (default 10)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--eps-max", type=_positive_float, default=math.pi / 2, help="slider's full deflection, rad")
     p.add_argument("--step-dt", type=_positive_float, default=None, help="simulated s per tick (default dt/2)")
     p.add_argument("--interval-ms", type=_positive_int, default=50, help="ms between ticks (default 50)")
@@ -334,7 +371,7 @@ def cmd_record(args) -> int:
     from jaxnav.record import NONINTERACTIVE_BACKENDS, SliderRecorder
     from jaxnav.workspace import sample_workspaces
 
-    _check_out(args.out)
+    _probe(args.out)
     backend = matplotlib.get_backend().lower()
     if backend in NONINTERACTIVE_BACKENDS:
         raise JaxnavError(

@@ -15,7 +15,6 @@ DIR/suite.png, and prints the table.
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 from jaxnav.errors import JaxnavError
@@ -111,22 +110,15 @@ def add_parsers(subparsers) -> None:
     p.set_defaults(func=_cmd_suite)
 
 
-def _probe(out_dir: Path) -> None:
-    """Fails early, before any computing, if files cannot be written in `out_dir`."""
-    from jaxnav import io
-
-    probe = out_dir / f".{STEM}.probe"
-    try:
-        io.atomic_write(probe, lambda f: f.write(b""))
-        os.unlink(probe)
-    except OSError as e:
-        raise JaxnavError(f"--out: cannot write in {out_dir}: {e.strerror or e}") from None
+def _slots(world) -> int:
+    """Obstacle slots `K` of a suite's drawn worlds."""
+    return world.slots if hasattr(world, "slots") else int(world.n_obstacles[1])
 
 
 def _cmd_suite(args) -> int:
     import jax
 
-    from jaxnav import cli
+    from jaxnav import cli, io
     from jaxnav.controllers import strong_leaves
     from jaxnav.netfile import load_mlp
     from jaxnav.suites import check_entries, evaluate_suite
@@ -137,13 +129,14 @@ def _cmd_suite(args) -> int:
         if label in labels:
             raise JaxnavError(f"--mlp: the label {label!r} is used twice")
         labels.append(label)
-    out_dir = cli._check_out_dir(args.out)
     entries = named_entries(names)
     for label, path, walls in args.mlp:
         entries[label] = (strong_leaves(load_mlp(path)[0]), walls)
     check_entries(entries)  # walls requested where SimConfig has none: refused before any work
-    cli._make_out_dir(out_dir)
-    _probe(out_dir)
+    suites = args.suites if args.suites is not None else list(SUITES)
+    k = max(_slots(SUITES[name].world) for name in suites)
+    cli._check_sampling_memory(len(suites) * args.n, k, f"--n {args.n:,} worlds for each of {len(suites)} suite(s)")
+    out_dir = io.probe_output(args.out)
 
     result = evaluate_suite(
         entries,

@@ -8,7 +8,7 @@ import math
 import jax
 import numpy as np
 
-from jaxnav.checks import check_count, check_flag
+from jaxnav.checks import MAX_STEPS, check_count, check_flag, check_steps
 from jaxnav.errors import JaxnavError
 
 
@@ -54,10 +54,10 @@ class SimConfig:
 
         Raises:
             JaxnavError: naming the field, for non-finite or non-positive values,
-                zero steps, a bool where a step count belongs, or a `save_every`
-                that does not divide `steps`.
+                zero steps or more than `MAX_STEPS`, a bool where a step count
+                belongs, or a `save_every` that does not divide `steps`.
         """
-        check_count(self.steps, "steps", 1)
+        check_steps(self.steps, "steps")
         check_count(self.save_every, "save_every", 0)
         if self.save_every and self.steps % self.save_every:
             raise JaxnavError(f"save_every: {self.save_every} does not divide steps={self.steps}")
@@ -108,11 +108,67 @@ def horizon_steps(ws, cfg: SimConfig, factor: float = 3.0, multiple: int | None 
 
     Returns:
         The step count, an int >= 1.
+
+    Raises:
+        JaxnavError: if the horizon needs more than `MAX_STEPS` steps (a tiny `dt`
+            or `v0`, or a huge `factor`), naming the slowest `t*` and `dt`.
     """
     m = check_count(multiple, "multiple") if multiple is not None else (cfg.save_every or 1)
     if isinstance(factor, (bool, np.bool_)) or not (math.isfinite(factor) and factor > 0):
         raise JaxnavError(f"factor: need a positive horizon factor, got {factor!r}")
     d0 = np.linalg.norm(np.asarray(ws.target) - np.asarray(ws.start), axis=-1)
     t_star = float(np.max(obstacle_free_time(d0, float(cfg.v0), float(cfg.target_radius))))
+    check_horizon(factor * t_star, float(cfg.dt), m, f"{factor:g} x the slowest obstacle-free t* = {t_star:.4g} s")
     steps = max(1, math.ceil(factor * t_star / float(cfg.dt)))
     return int(math.ceil(steps / m) * m)
+
+
+def check_horizon(
+    seconds: float,
+    dt: float,
+    multiple: int = 1,
+    what: str = "",
+    hint: str = "take a larger dt, a smaller horizon factor or a fixed number of steps",
+) -> None:
+    """Refuses a horizon of `seconds` whose step count at `dt` would not fit the integrator's counter.
+
+    `horizon_steps` calls it with the horizon of drawn workspaces; the command line
+    calls it before any workspace is drawn, with the shortest horizon that sampling
+    allows, so that a tiny `dt` fails at once rather than in the integrator.
+
+    Args:
+        seconds: the horizon, seconds.
+        dt: the RK4 step, seconds.
+        multiple: the step count is rounded up to a multiple of this.
+        what: how the horizon was chosen, for the message.
+        hint: what to change, for the message.
+
+    Raises:
+        JaxnavError: if `seconds / dt` steps, rounded up to `multiple`, exceed `MAX_STEPS`
+            (or are not finite).
+    """
+    steps = seconds / dt if dt > 0 else math.inf
+    if math.isfinite(steps) and math.ceil(max(1.0, steps) / multiple) * multiple <= MAX_STEPS:
+        return
+    horizon = f"a horizon of {seconds:.4g} s" + (f" ({what})" if what else "")
+    raise JaxnavError(
+        f"horizon: {horizon} needs {steps:.3g} steps of dt = {dt:g} s, more than the {MAX_STEPS:,} that the "
+        f"integrator counts; {hint}"
+    )
+
+
+def trajectory_bytes(batch: int, cfg: SimConfig, floats_per_instant: int = 3, itemsize: int = 4) -> int:
+    """Bytes of the per-instant arrays of a trajectory rollout of `batch` episodes.
+
+    `rollout` keeps `floats_per_instant` numbers per episode at every saved instant
+    (`steps // save_every + 1` of them, 2 for `save_every = 0`): the position and
+    the turn angle make 3, the arm's joints 2 more.
+
+    Args:
+        batch: episodes.
+        cfg: gives `steps` and `save_every`.
+        floats_per_instant: numbers kept per episode and instant.
+        itemsize: bytes per number (4 for float32).
+    """
+    saved = cfg.steps // cfg.save_every + 1 if cfg.save_every else 2
+    return int(batch) * saved * int(floats_per_instant) * int(itemsize)

@@ -15,6 +15,10 @@ Formats:
         and `save_episodes` / `load_episodes` for `jaxnav.Episodes`.
     CSV: `write_csv`, rows of mappings or sequences.
     PNG (any matplotlib format): `save_figure`.
+
+Before any work, every command calls `probe_output` on its output directory or
+file: it creates the directory and writes and removes a probe file there, so that an
+output that cannot be written fails in a second rather than after the run.
 """
 
 from __future__ import annotations
@@ -84,6 +88,66 @@ def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
             os.unlink(tmp)
         raise
     _fsync_dir(directory)
+    return path
+
+
+def _first_non_dir(path: Path) -> Path | None:
+    """`path` or the nearest of its parents that exists and is not a directory, if any."""
+    for p in (path, *path.parents):
+        if p.exists():
+            return None if p.is_dir() else p
+    return None
+
+
+def probe_output(path, kind: str = "dir", flag: str = "--out") -> Path:
+    """Makes sure that results can be written to `path`, before any work is done.
+
+    Creates the directory (`kind="dir"`) or the file's parent directory (`kind="file"`),
+    then writes and removes a hidden probe file in it.
+
+    Args:
+        path: the output directory or file, as the user gave it.
+        kind: "dir" for an output directory, "file" for an output file.
+        flag: the option that gave `path`, for the message.
+
+    Returns:
+        `path` as a `Path`.
+
+    Raises:
+        JaxnavError: `"<flag> <path>: cannot write there (<reason>)"`, naming the
+            user's path: it or a parent is a file, a file path names a directory, or
+            the directory cannot be created or written.
+    """
+    if kind not in ("dir", "file"):
+        raise JaxnavError(f"probe_output: kind must be 'dir' or 'file', got {kind!r}")
+    text = os.fspath(path)
+    path = Path(text)
+
+    def fail(reason: str):
+        return JaxnavError(f"{flag} {text}: cannot write there ({reason})")
+
+    if not text:
+        raise fail("an empty path")
+    if kind == "file":
+        if text.endswith(("/", os.sep)) or path.is_dir():
+            raise fail("it is a directory, and a file path is expected")
+        directory = path.parent
+    else:
+        directory = path
+    blocker = _first_non_dir(directory)
+    if blocker is not None:
+        raise fail("it exists and is not a directory" if blocker == path else f"{blocker} is not a directory")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".jaxnav-probe.", suffix=".tmp", dir=directory)
+        try:
+            os.write(fd, b"\0")
+        finally:
+            os.close(fd)
+            with contextlib.suppress(OSError):
+                os.unlink(probe)
+    except OSError as e:
+        raise fail(e.strerror or type(e).__name__) from None
     return path
 
 
