@@ -351,6 +351,88 @@ def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
     return table
 
 
+def _public_table(batch, steps, np_steps, repeats, counts, log) -> list:
+    """The public `jaxnav.rollout` and `jaxnav.evaluate` as a user calls them, against NumPy.
+
+    One row per obstacle count: every controller through both entry points (host-side
+    checks, chunking and transfers included; the first call, which compiles, is timed
+    apart), alternating with `numpy_teacher_run` on the same workspaces.
+    """
+    import jaxnav
+    from jaxnav.config import SimConfig
+    from jaxnav.controllers import APFController, TeacherController
+
+    cfg = SimConfig(steps=steps, save_every=0)
+    controllers = {"teacher": TeacherController(), "apf": APFController()}
+    mlp = _mlp_controller("relative")
+    if mlp is not None:
+        controllers["mlp10"] = mlp
+    rows = []
+    for k in counts:
+        ws = _workspaces(batch, k)
+        ws_np = [np.asarray(a) for a in ws]
+        fns = {"numpy_teacher": lambda ws_np=ws_np: numpy_teacher_run(ws_np, cfg, np_steps)}
+        work = {"numpy_teacher": batch * np_steps}
+        first = {}
+        for name, ctl in controllers.items():
+            for entry, call in (("rollout", jaxnav.rollout), ("evaluate", jaxnav.evaluate_arrays)):
+                fn = partial(call, ws, ctl, cfg)
+                t0 = time.perf_counter()
+                _block(fn())
+                first[f"{name}_{entry}"] = time.perf_counter() - t0
+                fns[f"{name}_{entry}"], work[f"{name}_{entry}"] = fn, batch * steps
+        res = _summarise(_alternate(fns, repeats), work, "numpy_teacher")
+        for name, sec in first.items():
+            res[name]["first_call_s"] = sec
+        rows.append(dict(obstacles=k, batch=batch, steps=steps, **res))
+        log(
+            f"  K={k}: "
+            + ", ".join(f"{n} x{res[n]['ratio_vs_numpy_teacher']['median']:.1f}" for n in fns if n != "numpy_teacher")
+        )
+    return rows
+
+
+def _monte_carlo(counts, repeats, log) -> list:
+    """Episodes per second of `jaxnav.evaluate` on the default sampler, run to the episodes' ends.
+
+    Queued in refilled lanes, longest first (the default), against the chunked driver
+    in the given order (`length_aware=False`), alternating on the same workspaces.
+    """
+    import jax
+
+    import jaxnav
+    from jaxnav.config import SimConfig, horizon_steps
+    from jaxnav.controllers import APFController, TeacherController
+
+    rows = []
+    for n in counts:
+        ws = jaxnav.sample_workspaces(jax.random.key(0), n, jaxnav.WorkspaceConfig())
+        cfg = SimConfig()
+        cfg = cfg.replace(steps=horizon_steps(ws, cfg, 2.0, multiple=64), save_every=0)
+        row = dict(episodes=n, steps=cfg.steps)
+        for name, ctl in (("teacher", TeacherController()), ("apf", APFController())):
+            fns = {
+                f"{name}_queued": partial(jaxnav.evaluate_arrays, ws, ctl, cfg),
+                f"{name}_chunked_given_order": partial(
+                    jaxnav.evaluate_arrays, ws, ctl, cfg, chunk_size=8192, length_aware=False
+                ),
+            }
+            for fn in fns.values():
+                fn()  # compilation outside the timing
+            times = _alternate(fns, repeats)
+            for label, t in times.items():
+                row[label] = dict(wall_s=_stats(t["wall"]), episodes_per_s=_stats([n / w for w in t["wall"]]))
+            a, b = times[f"{name}_queued"]["wall"], times[f"{name}_chunked_given_order"]["wall"]
+            row[f"{name}_speedup"] = _stats([y / x for x, y in zip(a, b)])
+            log(
+                f"  {name}, N={n:,}: {row[f'{name}_queued']['episodes_per_s']['median']:,.0f} episodes/s queued, "
+                f"{row[f'{name}_chunked_given_order']['episodes_per_s']['median']:,.0f} chunked "
+                f"(x{row[f'{name}_speedup']['median']:.2f})"
+            )
+        rows.append(row)
+    return rows
+
+
 def _scaling(kind, values, batch, k, steps, np_steps, repeats, log) -> list:
     from jaxnav.config import SimConfig
     from jaxnav.controllers import TeacherController
@@ -508,6 +590,8 @@ PRESETS = {
         grad_steps=1000,
         grad_repeats=5,  # about 1.3 s each; single repeats of the remat ratio ranged 2.1x-6.1x between runs
         ablations=False,
+        public_obstacles=(8, 32),
+        monte_carlo_n=(10_000,),
     ),
     "full": dict(
         batch=16384,
@@ -522,6 +606,8 @@ PRESETS = {
         grad_steps=1000,
         grad_repeats=3,
         ablations=True,
+        public_obstacles=(8, 32),
+        monte_carlo_n=(10_000, 100_000),
     ),
 }
 
@@ -542,11 +628,13 @@ def run_benchmark(
         log: `print`-like callable for progress, default stderr.
         **overrides: any preset field (batch, obstacles, steps, numpy_steps,
             repeats, batch_sizes, obstacle_counts, step_counts, grad_batch,
-            grad_steps, grad_repeats, ablations).
+            grad_steps, grad_repeats, ablations, public_obstacles, monte_carlo_n).
 
     Returns:
         A dict with `meta`, `main` (per variant: robot-steps/s, ns per robot-step,
-        ratio to NumPy, compile times), `scaling` (batch, obstacles, steps),
+        ratio to NumPy, compile times), `public` (the public `rollout` and
+        `evaluate` per controller and obstacle count, against NumPy),
+        `monte_carlo` (episodes/s of `evaluate` to the episodes' ends), `scaling` (batch, obstacles, steps),
         `gradients` and, for the full preset, `ablations`.
     """
     import jax
@@ -587,6 +675,10 @@ def run_benchmark(
     res = dict(meta=meta)
     log(f"main table: B={p['batch']}, K={p['obstacles']}, {p['steps']} steps ({p['numpy_steps']} for NumPy)")
     res["main"] = _main_table(p["batch"], p["obstacles"], p["steps"], p["numpy_steps"], p["repeats"], log)
+    log(f"public entry points: B={p['batch']}, {p['steps']} steps, K in {list(p['public_obstacles'])}")
+    res["public"] = _public_table(p["batch"], p["steps"], p["numpy_steps"], p["repeats"], p["public_obstacles"], log)
+    log(f"Monte Carlo to the episodes' ends, default sampler, N in {list(p['monte_carlo_n'])}")
+    res["monte_carlo"] = _monte_carlo(p["monte_carlo_n"], max(1, p["repeats"] // 2), log)
     scaling = {}
     for kind, values, label in (
         ("batch", p["batch_sizes"], "the batch size"),
@@ -634,6 +726,26 @@ def table(res: dict) -> str:
             f"{name:<30}{e['steps_per_s']['median'] / 1e6:>16.2f}{e['ns_per_robot_step']['median']:>9.1f}"
             f"{ratio:>32}{comp:>11}"
         )
+    for row in res.get("public", []):
+        rows.append("")
+        rows.append(f"public entry points, K={row['obstacles']}, B={row['batch']}, {row['steps']} steps:")
+        rows.append(f"  {'path':<22}{'M robot-steps/s':>16}{'x NumPy (median [min, max])':>32}{'first call s':>14}")
+        for name, e in row.items():
+            if not isinstance(e, dict) or "ratio_vs_numpy_teacher" not in e:
+                continue
+            r = e["ratio_vs_numpy_teacher"]
+            ratio = f"{r['median']:.1f} [{r['min']:.1f}, {r['max']:.1f}]"
+            rows.append(f"  {name:<22}{e['steps_per_s']['median'] / 1e6:>16.2f}{ratio:>32}{e['first_call_s']:>14.1f}")
+    for row in res.get("monte_carlo", []):
+        rows.append("")
+        rows.append(f"Monte Carlo, default sampler, N={row['episodes']:,}, horizon {row['steps']} steps, episodes/s:")
+        for name in ("teacher", "apf"):
+            q, c = row[f"{name}_queued"]["episodes_per_s"], row[f"{name}_chunked_given_order"]["episodes_per_s"]
+            sp = row[f"{name}_speedup"]
+            rows.append(
+                f"  {name:<8} queued {q['median']:>9,.0f}   chunked in the given order {c['median']:>9,.0f}"
+                f"   x{sp['median']:.2f} [{sp['min']:.2f}, {sp['max']:.2f}]"
+            )
     g = res.get("gradients")
     if g:
         rows.append("")
