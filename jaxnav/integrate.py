@@ -526,9 +526,9 @@ def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block
         dest = jnp.where(ended & (idx < q), idx, q)  # `q`: out of range, dropped
         out = {k: v.at[dest].set(res[k], mode="drop") for k, v in out.items()}
         # Ended lanes (idle ones included) take the next entries of the queue, in lane order.
-        rank = jnp.cumsum(ended.astype(jnp.int32)) - 1
+        rank = jnp.cumsum(ended, dtype=jnp.int32) - 1
         idx = jnp.where(ended, jnp.minimum(nxt + rank, q), idx)
-        nxt = jnp.minimum(nxt + jnp.sum(ended.astype(jnp.int32)), q)
+        nxt = jnp.minimum(nxt + jnp.sum(ended, dtype=jnp.int32), q)  # int32 under x64 too
         fresh_scene, fresh = load(idx)
         scene, c = select(ended, fresh_scene, scene), select(ended, fresh, c)
         c = c._replace(status=jnp.where(idx < q, c.status, jnp.int32(Status.REACHED)))  # idle lanes stay frozen
