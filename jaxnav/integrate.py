@@ -39,8 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_batching import custom_vmap
 
-from jaxnav.checks import check_dtype
-from jaxnav.config import SimConfig, obstacle_free_time
+from jaxnav.checks import check_dtype, check_memory
+from jaxnav.config import SimConfig, obstacle_free_time, trajectory_bytes
 from jaxnav.errors import JaxnavError
 from jaxnav.observe import clearance_offset
 from jaxnav.robots import Aux, PointMass, Scene, vector_field
@@ -788,6 +788,14 @@ def rollout(ws: Workspace, controller, cfg: SimConfig, robot=None, *, remat=Fals
     """
     robot = PointMass() if robot is None else robot
     check_inputs(ws, cfg, robot)
+    if not _traced((ws, cfg)):
+        per_instant = 3 if isinstance(robot, PointMass) else 5  # position and turn, and the arm's joints
+        itemsize = jnp.dtype(ws.start.dtype).itemsize
+        check_memory(
+            trajectory_bytes(ws.batch_size, cfg, per_instant, itemsize),
+            f"rollout: {ws.batch_size:,} episodes x {cfg.steps // (cfg.save_every or cfg.steps) + 1:,} saved instants",
+            "save fewer instants (a larger save_every), or use evaluate, which keeps no trajectory",
+        )
     remat = remat if isinstance(remat, bool) else int(remat)
     if _traced((ws, controller, cfg, robot)):
         out = _rollout_batch(ws, controller, cfg, robot, remat=remat)

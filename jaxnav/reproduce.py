@@ -34,7 +34,7 @@ from jaxnav import data, plot
 from jaxnav.config import SimConfig, horizon_steps
 from jaxnav.controllers import APFController, StraightController, TeacherController
 from jaxnav.evaluate import evaluate
-from jaxnav.io import save_figure, write_csv, write_json
+from jaxnav.io import probe_output, save_figure, write_csv, write_json
 from jaxnav.metrics import LYAPUNOV_TOL, Summary
 from jaxnav.netfile import load_mlp, save_mlp
 from jaxnav.robots import RPArm
@@ -692,7 +692,7 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     if preset not in PRESETS:
         raise jaxnav.JaxnavError(f"preset: unknown {preset!r}, expected one of {sorted(PRESETS)}")
     pr = PRESETS[preset]
-    out = Path(out_dir)
+    out = probe_output(out_dir, flag="out_dir")
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     log = _Log() if progress else _Log(stream=open("/dev/null", "w"))  # noqa: SIM115

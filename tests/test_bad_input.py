@@ -796,3 +796,22 @@ def test_jax_rebuilds_skip_the_construction_checks():
         mask = ft.tune_mask(which)(_mlp())
         assert all(isinstance(m, bool) for m in jax.tree.leaves(mask))
     assert jax.tree.leaves(ft.default_trainable(_mlp()))
+
+
+def test_rollout_refuses_a_trajectory_larger_than_the_memory(monkeypatch):
+    import jaxnav.checks
+
+    ws = jaxnav.sample_workspaces(jax.random.key(0), 8, jaxnav.WorkspaceConfig(n_obstacles=(1, 2)))
+    cfg = jaxnav.SimConfig(steps=100, save_every=1)
+    monkeypatch.setattr(jaxnav.checks, "available_memory", lambda: 1000)  # 8 x 101 x 3 floats need 9,696 B
+    with pytest.raises(jaxnav.JaxnavError, match="rollout: 8 episodes x 101 saved instants"):
+        jaxnav.rollout(ws, jaxnav.TeacherController(), cfg)
+    monkeypatch.setattr(jaxnav.checks, "available_memory", lambda: 10_000)
+    assert jaxnav.rollout(ws, jaxnav.TeacherController(), cfg).positions.shape == (8, 101, 2)
+
+
+def test_reproduce_refuses_an_unwritable_folder_before_any_work():
+    from jaxnav.reproduce import reproduce
+
+    with pytest.raises(jaxnav.JaxnavError, match="out_dir /proc/jaxnav-out: cannot write there"):
+        reproduce("/proc/jaxnav-out", preset="quick", progress=False)
