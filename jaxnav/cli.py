@@ -616,6 +616,7 @@ def _scalar_fields(obj) -> dict:
 
 
 def _versions() -> dict:
+    """What a result depends on besides its inputs: versions, backend, devices, float type."""
     return dict(
         jaxnav=jaxnav.__version__,
         jax=jax.__version__,
@@ -623,6 +624,10 @@ def _versions() -> dict:
         python=platform.python_version(),
         backend=jax.default_backend(),
         devices=jax.local_device_count(),
+        processes=jax.process_count(),
+        # Under JAX_ENABLE_X64 the same seed draws other workspaces in float64.
+        x64=bool(jax.config.jax_enable_x64),
+        dtype=str(jax.numpy.zeros(()).dtype),
     )
 
 

@@ -257,6 +257,8 @@ def test_evaluate_subprocess(evaluate_subprocess):
     assert settings["workspace"]["n_obstacles"] == [2, 6]
     assert summary["versions"]["jax"] == jax.__version__
     assert summary["versions"]["jaxnav"] == jaxnav.__version__
+    assert summary["versions"]["dtype"] == "float32" and summary["versions"]["x64"] is False
+    assert summary["versions"]["devices"] >= 1 and summary["versions"]["processes"] == 1
 
     episodes = io.load_episodes(out / "episodes.npz")
     assert episodes.status.shape == (64,)
