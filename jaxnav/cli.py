@@ -397,9 +397,8 @@ def _check_sampling_memory(n: int, k: int, what: str, per_episode: int = 0) -> N
 
 def _check_trajectory_memory(n: int, cfg: SimConfig, arm: bool, controllers: int = 1) -> None:
     """Refuses saved trajectories (positions, turn angles and the arm's joints) that would not fit in memory."""
-    floats = 5 if arm else 3
     check_memory(
-        controllers * trajectory_bytes(n, cfg, floats),
+        controllers * trajectory_bytes(n, cfg, arm),
         f"trajectories of {n} episode{'s' * (n != 1)} x {cfg.steps:,} steps saved every {cfg.save_every}",
         hint="take a larger --save-every or fewer --steps",
     )

@@ -157,18 +157,22 @@ def check_horizon(
     )
 
 
-def trajectory_bytes(batch: int, cfg: SimConfig, floats_per_instant: int = 3, itemsize: int = 4) -> int:
+def saved_instants(cfg: SimConfig) -> int:
+    """Instants a trajectory rollout keeps: every `save_every` steps and the start (2 for `save_every = 0`)."""
+    every = cfg.save_every or cfg.steps
+    return cfg.steps // every + 1
+
+
+def trajectory_bytes(batch: int, cfg: SimConfig, arm: bool = False, itemsize: int = 4) -> int:
     """Bytes of the per-instant arrays of a trajectory rollout of `batch` episodes.
 
-    `rollout` keeps `floats_per_instant` numbers per episode at every saved instant
-    (`steps // save_every + 1` of them, 2 for `save_every = 0`): the position and
-    the turn angle make 3, the arm's joints 2 more.
+    `rollout` keeps, per episode and saved instant (`saved_instants`), the position
+    and the turn angle, and the arm's two joints.
 
     Args:
         batch: episodes.
         cfg: gives `steps` and `save_every`.
-        floats_per_instant: numbers kept per episode and instant.
+        arm: the robot is an arm.
         itemsize: bytes per number (4 for float32).
     """
-    saved = cfg.steps // cfg.save_every + 1 if cfg.save_every else 2
-    return int(batch) * saved * int(floats_per_instant) * int(itemsize)
+    return int(batch) * saved_instants(cfg) * (5 if arm else 3) * int(itemsize)

@@ -39,8 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_batching import custom_vmap
 
-from jaxnav.checks import check_dtype, check_memory
-from jaxnav.config import SimConfig, obstacle_free_time, trajectory_bytes
+from jaxnav.checks import check_dtype, check_memory, is_traced
+from jaxnav.config import SimConfig, obstacle_free_time, saved_instants, trajectory_bytes
 from jaxnav.errors import JaxnavError
 from jaxnav.observe import clearance_offset
 from jaxnav.robots import Aux, PointMass, Scene, vector_field
@@ -727,7 +727,7 @@ def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
         raise JaxnavError(f"cfg: expected a jaxnav.SimConfig, got {type(cfg).__name__}")
     check_dtype(ws.start.dtype, "ws.start")
     cfg.validate()
-    if _traced((ws, cfg)):
+    if is_traced((ws, cfg)):
         return
     b, k = ws.radii.shape
     shapes = dict(start=(b, 2), target=(b, 2), centers=(b, k, 2), radii=(b, k), mask=(b, k), size=(b, 2))
@@ -749,10 +749,6 @@ def _rollout_impl(ws, controller, cfg, robot, remat=False, unroll=1):
 # COMPILER_OPTIONS (1.4x on the teacher rollout in an A/B run).
 _rollout_batch = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"))
 _rollout_top = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"), compiler_options=COMPILER_OPTIONS)
-
-
-def _traced(tree) -> bool:
-    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(tree))
 
 
 @partial(jax.jit, static_argnames=("block",), compiler_options=COMPILER_OPTIONS)
@@ -788,20 +784,18 @@ def rollout(ws: Workspace, controller, cfg: SimConfig, robot=None, *, remat=Fals
     """
     robot = PointMass() if robot is None else robot
     check_inputs(ws, cfg, robot)
-    if not _traced((ws, cfg)):
-        per_instant = 3 if isinstance(robot, PointMass) else 5  # position and turn, and the arm's joints
-        itemsize = jnp.dtype(ws.start.dtype).itemsize
+    if not is_traced((ws, cfg)):
         check_memory(
-            trajectory_bytes(ws.batch_size, cfg, per_instant, itemsize),
-            f"rollout: {ws.batch_size:,} episodes x {cfg.steps // (cfg.save_every or cfg.steps) + 1:,} saved instants",
+            trajectory_bytes(ws.batch_size, cfg, not isinstance(robot, PointMass), jnp.dtype(ws.start.dtype).itemsize),
+            f"rollout: {ws.batch_size:,} episodes x {saved_instants(cfg):,} saved instants",
             "save fewer instants (a larger save_every), or use evaluate, which keeps no trajectory",
         )
     remat = remat if isinstance(remat, bool) else int(remat)
-    if _traced((ws, controller, cfg, robot)):
+    if is_traced((ws, controller, cfg, robot)):
         out = _rollout_batch(ws, controller, cfg, robot, remat=remat)
     else:
         unroll = UNROLL if ws.batch_size >= UNROLL_MIN_BATCH else 1
         out = _rollout_top(ws, controller, cfg, robot, remat=remat, unroll=unroll)
     every = cfg.save_every or cfg.steps
-    times = jnp.arange(cfg.steps // every + 1, dtype=ws.start.dtype) * every * jnp.asarray(cfg.dt, ws.start.dtype)
+    times = jnp.arange(saved_instants(cfg), dtype=ws.start.dtype) * every * jnp.asarray(cfg.dt, ws.start.dtype)
     return RolloutOutput(times=times, **out)

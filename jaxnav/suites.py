@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import operator
 import sys
 import time
 import zlib
@@ -38,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import workspace as _workspace
+from jaxnav.checks import check_count
 from jaxnav.config import SimConfig, horizon_steps
 from jaxnav.errors import JaxnavError
 from jaxnav.metrics import wilson_interval
@@ -524,14 +524,7 @@ def sample_suite(name: str | Suite, key, n: int, *, split: str = "test") -> Work
     """
     s = get_suite(name)
     k = split_key(s, key, split)
-    if isinstance(n, bool):
-        raise JaxnavError(f"n: need an integer number of worlds, got the bool {n}")
-    try:
-        n = operator.index(n)
-    except TypeError:
-        raise JaxnavError(f"n: need an integer number of worlds, got {n!r}") from None
-    if n < 1:
-        raise JaxnavError(f"n: need at least one world, got {n}")
+    n = check_count(n, "n")
     if isinstance(s.world, WorkspaceConfig):
         return sample_workspaces(k, n, s.world)
     return s.world.sample(k, n)

@@ -137,9 +137,7 @@ def sweep(
     if unknown:
         raise JaxnavError(f"controller: {unknown} not among {sorted(controllers)}")
     points = expand_grid(grid)
-    check_count(n, "n")
-    if n < 1:
-        raise JaxnavError(f"n: need at least one episode per configuration, got {n}")
+    n = check_count(n, "n")
     t0 = time.perf_counter()
 
     # Workspaces per obstacle setting, padded to one K.

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import operator
 from typing import NamedTuple
 
 import jax
@@ -443,14 +442,7 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
     """
     c = config or WorkspaceConfig()
     c.check()
-    if isinstance(n, (bool, np.bool_)):
-        raise JaxnavError(f"n: need an integer number of workspaces, got the bool {bool(n)}")
-    try:
-        n = operator.index(n)
-    except TypeError:
-        raise JaxnavError(f"n: need an integer number of workspaces, got {n!r}") from None
-    if n < 1:
-        raise JaxnavError(f"n: need at least one workspace, got {n}")
+    n = check_count(n, "n")
     arm_t = None
     if arm is not None:
         validate_arm_params(arm.r1, arm.r_max, arm.base)

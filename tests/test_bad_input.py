@@ -296,7 +296,7 @@ def test_infeasible_or_malformed_sampling_request(changes, pattern):
 
 
 def test_sampling_needs_at_least_one_workspace():
-    with pytest.raises(jaxnav.JaxnavError, match=r"n: need at least one workspace"):
+    with pytest.raises(jaxnav.JaxnavError, match=r"n: need an integer >= 1, got 0"):
         jaxnav.sample_workspaces(jax.random.key(0), 0, jaxnav.WorkspaceConfig())
 
 

@@ -197,7 +197,7 @@ def test_sim_config_keeps_the_base_but_the_suite_settings():
     [
         (lambda: sample_suite("nope", 0, 4), "unknown suite 'nope'"),
         (lambda: sample_suite("default-8", 0, 4, split="dev"), "split"),
-        (lambda: sample_suite("default-8", 0, 0), "at least one"),
+        (lambda: sample_suite("default-8", 0, 0), "n: need an integer >= 1, got 0"),
         (lambda: sample_suite("default-8", 0, 2.5), "integer"),
         (lambda: suites.evaluate_suite({}, suites=["default-8"], n=4), "entries"),
         (lambda: suites.evaluate_suite({"t": jaxnav.TeacherController()}, suites=["nope"], n=4), "unknown suite"),
