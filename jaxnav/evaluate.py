@@ -21,9 +21,8 @@ from jaxnav.workspace import Workspace
 
 # Episodes per compiled call (a queue), and the lanes that run them. A lane whose
 # episode has ended takes the next one, so no lane waits for a chunk's slowest episode
-# (default sampler, 10,000 episodes on 2 cores: teacher 4,395 -> 13,116 episodes/s,
-# APF 542 -> 1,637, against 8,192-episode chunks in the given order). 1,024 lanes keep
-# the obstacle arrays of the running episodes in cache.
+# (docs/performance.md has the episodes per second). 1,024 lanes keep the obstacle
+# arrays of the running episodes in cache.
 CHUNK_SIZE = 16384
 SLOTS = 1024
 

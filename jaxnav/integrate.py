@@ -131,8 +131,8 @@ _TUNING = dict(store="cond", pack=True, devices="auto")
 # several times longer (measured).
 UNROLL = 2
 # Below this many episodes a rollout's run time is small against its compilation, which
-# unrolling lengthens by about half (a two-episode, width-32 MLP rollout: 8.9 s -> 5.4 s),
-# so small batches (figures, single scenarios) are not unrolled.
+# unrolling lengthens by about half, so small batches (figures, single scenarios) are
+# not unrolled.
 UNROLL_MIN_BATCH = 256
 
 COMPILER_OPTIONS = {
@@ -483,8 +483,9 @@ def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block
     A lane whose episode has ended takes the next episode of the queue at the next
     block boundary, so a long episode keeps one lane busy instead of holding back a
     whole chunk. Each episode is initialised, stepped and finished by the same
-    per-episode functions as in `_simulate_chunk`, with its own step count, so its
-    results are bit-identical to a run in a chunk of its own.
+    per-episode functions as in `_simulate_chunk`, with its own step count: the
+    statuses are those of `_simulate_chunk`, and the real-valued results agree to
+    float32 round-off (XLA compiles the same formulas in another context).
     """
     q = ws[0].shape[0]
     s = max(1, min(int(slots), q))
@@ -624,7 +625,7 @@ def simulate(
             (same results; the top-level entry points use `UNROLL`).
         slots: without `trajectory` and with only the workspaces batched: run the
             batch as a queue in this many lanes, each lane taking the next episode
-            once its own has ended (same per-episode results, no chunks).
+            once its own has ended (see `_simulate_refill`).
 
     Returns:
         A dict of per-episode arrays with the leading batch axis (the fields of
@@ -746,7 +747,7 @@ def _rollout_impl(ws, controller, cfg, robot, remat=False, unroll=1):
 
 # Two jits of the same function: the plain one nests inside users' jit and grad (where
 # compiler options do not apply); the other, for calls on concrete arrays, carries
-# COMPILER_OPTIONS (1.4x on the teacher rollout in an A/B run).
+# COMPILER_OPTIONS.
 _rollout_batch = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"))
 _rollout_top = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"), compiler_options=COMPILER_OPTIONS)
 

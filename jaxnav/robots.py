@@ -279,7 +279,7 @@ def _control(controller, g, d_max):
 
 # Under `jit` the scalar re-trace runs once per controller type and input shapes, not once
 # per RK stage: the kernel then calls one cached jaxpr, which vmap batches once and XLA
-# inlines, so it still fuses into the stage (compilation of a width-32 MLP rollout 16 s -> 7 s).
+# inlines, so it still fuses into the stage while tracing takes a fraction of the time.
 _scalarized_control = jax.jit(scalarized(_control))
 
 
