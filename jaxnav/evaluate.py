@@ -143,7 +143,7 @@ def evaluate_arrays(
         progress = Progress()
     out = {k: [] for k in EPISODE_FIELDS}
     host = [np.asarray(leaf) for leaf in ws]
-    order = run_order(host[0], host[1])[::-1] if length_aware else None
+    order = run_order(host[0], host[1]) if length_aware else None
     if order is not None:
         host = [leaf[order] for leaf in host]
     n_chunks = -(-b // size)
@@ -175,7 +175,7 @@ def evaluate_arrays(
 
 
 def run_order(start, target) -> np.ndarray:
-    """Episode indices sorted by start-target distance `d0`, shortest first (stable; NumPy, on the host).
+    """Episode indices sorted by start-target distance `d0`, longest first (stable; NumPy, on the host).
 
     Args:
         start: `[B, 2]` start positions.
@@ -186,7 +186,7 @@ def run_order(start, target) -> np.ndarray:
     """
     start, target = np.asarray(start, np.float64), np.asarray(target, np.float64)
     d0 = np.hypot(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])
-    return np.argsort(d0, kind="stable")
+    return np.argsort(-d0, kind="stable")
 
 
 def evaluate(

@@ -40,7 +40,7 @@ def run_fingerprint(ws, controller, cfg, robot, chunk_size: int) -> str:
     """The fingerprint of a resumable evaluation: its inputs, chunking and device count.
 
     "d0-order" stands for the order in which `evaluate_arrays` runs the episodes
-    (sorted by `d0`): chunk files hold rows of that order.
+    (by `d0`, longest first): chunk files hold rows of that order.
     """
     return fingerprint(tuple(ws), controller, cfg, robot, int(chunk_size), jax.local_device_count(), "d0-order")
 

@@ -29,7 +29,7 @@ def _same(a, b):
 def test_run_order_sorts_by_start_target_distance():
     start = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0], [5.0, 5.0]])
     target = np.array([[3.0, 4.0], [1.0, 0.0], [1.0, 3.0], [5.0, 5.5]])  # d0 = 5, 1, 2, 0.5
-    assert run_order(start, target).tolist() == [3, 1, 2, 0]
+    assert run_order(start, target).tolist() == [0, 2, 1, 3]
     # Stable: equal distances keep the given order.
     assert run_order(np.zeros((3, 2)), np.ones((3, 2))).tolist() == [0, 1, 2]
 
