@@ -530,6 +530,19 @@ def sample_suite(name: str | Suite, key, n: int, *, split: str = "test") -> Work
     return s.world.sample(k, n)
 
 
+def encode_statuses(status) -> str:
+    """`[n]` `Status` codes (0-9) as a string of `n` digits, the form `suite.json` keeps them in."""
+    codes = np.asarray(status).astype(np.int64)
+    if codes.size and (codes.min() < 0 or codes.max() > 9):
+        raise JaxnavError(f"status: codes must be 0-9, got {sorted(set(codes.tolist()))}")
+    return "".join(map(str, codes.tolist()))
+
+
+def decode_statuses(text: str) -> np.ndarray:
+    """The `[n]` int8 `Status` codes of an `encode_statuses` string."""
+    return np.frombuffer(text.encode("ascii"), np.uint8).astype(np.int8) - ord("0")
+
+
 CONTROLLER_NAMES = ("paper", "improved", "apf", "apf+walls")
 """The built-in controller entries of `named_entries` (and of `jaxnav suite --controllers`)."""
 
@@ -712,14 +725,18 @@ class SuiteResult:
         return text
 
     def to_dict(self) -> dict:
-        """JSON-ready: split, horizon factor, suites, rows, sign tests and statuses."""
+        """JSON-ready: split, horizon factor, suites, rows, sign tests and statuses.
+
+        The statuses of a controller on a suite are one string, a `Status` code per
+        world (`encode_statuses`): 10,000 worlds take 10 kB, not 10,000 JSON lines.
+        """
         return dict(
             split=self.split,
             horizon_factor=self.horizon_factor,
             suites=self.suites,
             rows=self.rows,
             sign_tests=self.sign_tests(),
-            statuses={s: {k: v.tolist() for k, v in d.items()} for s, d in self.statuses.items()},
+            statuses={s: {k: encode_statuses(v) for k, v in d.items()} for s, d in self.statuses.items()},
         )
 
     def figure(self, title: str = ""):

@@ -16,7 +16,7 @@ import jaxnav
 from jaxnav import cli, suites, workspace
 from jaxnav.errors import JaxnavError
 from jaxnav.status import Status
-from jaxnav.suites import SUITES, paired_sign_test, sample_suite, sign_test_p
+from jaxnav.suites import SUITES, decode_statuses, encode_statuses, paired_sign_test, sample_suite, sign_test_p
 from jaxnav.workspace import validate_geometry
 
 N = 64  # worlds per draw in these tests
@@ -256,7 +256,8 @@ def test_suite_result_writers(small_result, tmp_path):
     data = json.loads((tmp_path / "suite.json").read_text())
     assert data["note"] == "x" and data["split"] == "test"
     st_ = data["statuses"]["near-target"]
-    t = paired_sign_test(st_["paper"], st_["improved"])
+    np.testing.assert_array_equal(decode_statuses(st_["paper"]), res.statuses["near-target"]["paper"])
+    t = paired_sign_test(decode_statuses(st_["paper"]), decode_statuses(st_["improved"]))
     assert data["sign_tests"][0] == dict(suite="near-target", a="paper", b="improved", **t._asdict())
     assert (tmp_path / "suite.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -379,7 +380,8 @@ def test_cli_suite_end_to_end(tmp_path, capsys, tiny_net):
     ws = sample_suite("default-8", jax.random.key(3), 12)
     steps = SUITES["default-8"].horizon(ws)
     ref = jaxnav.evaluate(ws, jaxnav.TeacherController(), SUITES["default-8"].sim_config().replace(steps=steps))
-    assert data["statuses"]["default-8"]["paper"] == np.asarray(ref.episodes.status).tolist()
+    assert data["statuses"]["default-8"]["paper"] == encode_statuses(ref.episodes.status)
+    np.testing.assert_array_equal(decode_statuses(data["statuses"]["default-8"]["paper"]), ref.episodes.status)
     assert "suite: default-8" in err  # progress on stderr
 
 
@@ -412,3 +414,12 @@ def test_cli_suite_out_is_a_file(tmp_path, capsys):
     f.write_text("x")
     code, _, err = run(["suite", "--n", "4", "--out", f / "sub"], capsys)
     assert code == 2 and "is not a directory" in err
+
+
+def test_statuses_encode_as_one_digit_per_world_and_back():
+    codes = np.array([0, 1, 2, 3, 4, 5, 0, 4], np.int8)
+    assert encode_statuses(codes) == "01234504"
+    np.testing.assert_array_equal(decode_statuses("01234504"), codes)
+    assert encode_statuses(np.zeros(0, np.int8)) == "" and decode_statuses("").shape == (0,)
+    with pytest.raises(jaxnav.JaxnavError, match="codes must be 0-9"):
+        encode_statuses(np.array([0, 12]))
