@@ -67,20 +67,6 @@ def eight_gb(monkeypatch):
     monkeypatch.setattr(checks, "available_memory", lambda: 8 * 10**9)
 
 
-@pytest.fixture(scope="module")
-def net(tmp_path_factory):
-    """A small saved MLP controller, for the commands that load one before their checks."""
-    from jaxnav.mlp import MLPController
-    from jaxnav.netfile import save_mlp
-    from jaxnav.nn import init_mlp, make_net
-
-    k1, k2 = jax.random.split(jax.random.key(0))
-    ctl = MLPController(ann1=make_net(init_mlp(k1, (3, 3, 1))), ann2=make_net(init_mlp(k2, (3, 3, 1))))
-    path = tmp_path_factory.mktemp("net") / "tiny.npz"
-    save_mlp(path, ctl, info={"note": "random, for tests"})
-    return path
-
-
 def refused(argv, capsys, match: str) -> str:
     """Runs `jaxnav ARGV` in-process and checks the one-line refusal; returns the line."""
     t0 = time.perf_counter()
@@ -156,8 +142,8 @@ class TestOutputIsProbedFirst:
         line = refused(argv, capsys, "cannot write there (No such file or directory)")
         assert f"--out {PROC}/" in line and ".tmp" not in line
 
-    def test_finetune_out_under_proc(self, net, capsys, no_work):
-        refused(["finetune", "--params", net, "--out", PROC], capsys, f"--out {PROC}: cannot write there")
+    def test_finetune_out_under_proc(self, tiny_net, capsys, no_work):
+        refused(["finetune", "--params", tiny_net, "--out", PROC], capsys, f"--out {PROC}: cannot write there")
 
     def test_read_only_directory(self, read_only_dir, capsys, no_work):
         refused(["evaluate", "--n", "4", "--out", read_only_dir / "run"], capsys, "permission denied")
@@ -237,8 +223,8 @@ class TestStepCountsOverflowUpFront:
         assert "that the integrator counts" in line and "--dt" in line
         assert not out.exists()
 
-    def test_finetune_eval_horizon(self, net, capsys, no_work, tmp_path):
-        refused(["finetune", "--params", net, "--dt", "1e-9", "--out", tmp_path / "o"], capsys, "horizon:")
+    def test_finetune_eval_horizon(self, tiny_net, capsys, no_work, tmp_path):
+        refused(["finetune", "--params", tiny_net, "--dt", "1e-9", "--out", tmp_path / "o"], capsys, "horizon:")
 
     def test_api_step_count(self):
         with pytest.raises(JaxnavError, match="more than the 2,147,483,647"):
@@ -287,8 +273,8 @@ class TestMemoryUpFront:
         argv = ["teach", "--chunk", "100000", "--n-workspaces", "100000", "--steps", "100000", "--out", tmp_path / "d"]
         refused(argv, capsys, "teach: 100,000 workspaces per call x 100,000 steps recorded every 1: needs about")
 
-    def test_finetune_eval_n(self, net, capsys, no_work, eight_gb, tmp_path):
-        argv = ["finetune", "--params", net, "--eval-n", "100000000", "--out", tmp_path / "o"]
+    def test_finetune_eval_n(self, tiny_net, capsys, no_work, eight_gb, tmp_path):
+        argv = ["finetune", "--params", tiny_net, "--eval-n", "100000000", "--out", tmp_path / "o"]
         refused(argv, capsys, "--eval-n, --val-n, --pool-n and --batch: needs about")
 
     def test_benchmark_batch(self, capsys, no_work, eight_gb, tmp_path):

@@ -212,20 +212,6 @@ def test_shares_draws_the_share_workspaces(tmp_path, capsys):
 # ----------------------------------------------------------------------------- mlp controller, finetune
 
 
-@pytest.fixture(scope="module")
-def tiny_net(tmp_path_factory):
-    """A randomly initialised 3-3-1 / 3-3-1 controller, saved with `netfile.save_mlp` (small: compiles fast)."""
-    from jaxnav.mlp import MLPController
-    from jaxnav.netfile import save_mlp
-    from jaxnav.nn import init_mlp, make_net
-
-    k1, k2 = jax.random.split(jax.random.key(0))
-    ctl = MLPController(ann1=make_net(init_mlp(k1, (3, 3, 1))), ann2=make_net(init_mlp(k2, (3, 3, 1))))
-    path = tmp_path_factory.mktemp("net") / "tiny.npz"
-    save_mlp(path, ctl, info={"note": "random, for tests"})
-    return path
-
-
 NET = ["--n", "16", "--obstacles", "6:6", "--steps", "64"]  # one sampling and one rollout kernel for the network
 
 
