@@ -37,11 +37,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import jaxnav  # noqa: E402
-from jaxnav import data  # noqa: E402
-from jaxnav.distributed import set_cpu_devices  # noqa: E402
-from jaxnav.finetune import TUNE_CHOICES, FinetuneConfig, finetune, hard_workspaces, tune_mask  # noqa: E402
-from jaxnav.io import write_json  # noqa: E402
-from jaxnav.netfile import load_mlp, save_mlp  # noqa: E402
+from jaxnav.learn import _data as data  # noqa: E402
+from jaxnav.learn._finetune import TUNE_CHOICES, FinetuneConfig, finetune, hard_workspaces, tune_mask  # noqa: E402
+from jaxnav.learn._netfile import load_mlp, save_mlp  # noqa: E402
+from jaxnav.runs._distributed import set_cpu_devices  # noqa: E402
+from jaxnav.runs._io import write_json  # noqa: E402
 
 KEYS = (
     "success_rate",
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
         "--tune",
         choices=TUNE_CHOICES,
         default="weights",
-        help="what to tune (jaxnav.finetune.tune_mask): both networks' weights, the turn scale eps_max, "
+        help="what to tune (jaxnav.learn._finetune.tune_mask): both networks' weights, the turn scale eps_max, "
         "both, or the output layers of both networks",
     )
     p.add_argument("--pool-fraction", type=float, default=0.5, help="share of each batch from the pool")

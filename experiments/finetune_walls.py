@@ -36,12 +36,12 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import jaxnav
-from jaxnav import data
-from jaxnav.distributed import set_cpu_devices
-from jaxnav.finetune import TUNE_CHOICES, FinetuneConfig, finetune, hard_workspaces, tune_mask
-from jaxnav.io import atomic_write, save_figure, write_json
-from jaxnav.netfile import load_mlp, save_mlp
-from jaxnav.suites import SUITES, evaluate_suite, sample_suite
+from jaxnav.learn import _data as data
+from jaxnav.learn._finetune import TUNE_CHOICES, FinetuneConfig, finetune, hard_workspaces, tune_mask
+from jaxnav.learn._netfile import load_mlp, save_mlp
+from jaxnav.runs._distributed import set_cpu_devices
+from jaxnav.runs._io import atomic_write, save_figure, write_json
+from jaxnav.runs._suites import SUITES, evaluate_suite, sample_suite
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -127,7 +127,9 @@ def main(argv=None) -> int:
     p.add_argument("--w-time", type=float, default=FinetuneConfig.w_time)
     p.add_argument("--w-clearance", type=float, default=FinetuneConfig.w_clearance)
     p.add_argument("--barrier", choices=("mean", "min"), default=FinetuneConfig.barrier)
-    p.add_argument("--tune", choices=TUNE_CHOICES, default="weights", help="what to tune (jaxnav.finetune.tune_mask)")
+    p.add_argument(
+        "--tune", choices=TUNE_CHOICES, default="weights", help="what to tune (jaxnav.learn._finetune.tune_mask)"
+    )
     p.add_argument(
         "--hard-fraction",
         type=float,

@@ -36,10 +36,9 @@ import jax
 import numpy as np
 
 import jaxnav
-from jaxnav.data import balance, concat, label_stats, teacher_demonstrations
-from jaxnav.evaluate import EPISODE_FIELDS
-from jaxnav.netfile import atomic_write_text, save_mlp
-from jaxnav.train import (
+from jaxnav.learn._data import balance, concat, label_stats, teacher_demonstrations
+from jaxnav.learn._netfile import atomic_write_text, save_mlp
+from jaxnav.learn._train import (
     ANN1_ACTIVATIONS,
     TrainConfig,
     evaluate_networks,
@@ -47,6 +46,7 @@ from jaxnav.train import (
     train_controller,
     train_networks,
 )
+from jaxnav.runs._evaluate import EPISODE_FIELDS
 
 SUMMARY_KEYS = (
     "success_rate",

@@ -84,9 +84,9 @@ def build():
 @pytest.fixture(scope="module")
 def tiny_net(tmp_path_factory):
     """A randomly initialised 3-3-1 / 3-3-1 controller, saved with `netfile.save_mlp` (small: compiles fast)."""
-    from jaxnav.mlp import MLPController
-    from jaxnav.netfile import save_mlp
-    from jaxnav.nn import init_mlp, make_net
+    from jaxnav.learn._mlp import MLPController
+    from jaxnav.learn._netfile import save_mlp
+    from jaxnav.learn._nn import init_mlp, make_net
 
     k1, k2 = jax.random.split(jax.random.key(0))
     ctl = MLPController(ann1=make_net(init_mlp(k1, (3, 3, 1))), ann2=make_net(init_mlp(k2, (3, 3, 1))))

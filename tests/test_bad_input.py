@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav import cli, nn
-from jaxnav import finetune as ft
-from jaxnav.mlp import ENCODINGS, FEATURE_NAMES, MLPController
-from jaxnav.nn import Net, init_mlp, make_net
+from jaxnav.cli import _main as cli
+from jaxnav.learn import _finetune as ft, _nn as nn
+from jaxnav.learn._mlp import ENCODINGS, FEATURE_NAMES, MLPController
+from jaxnav.learn._nn import Net, init_mlp, make_net
 
 B = 5
 
@@ -506,7 +506,7 @@ BAD_NETWORKS = {
     ),
     "a list of layers instead of a Net": (
         lambda: dict(ann1=init_mlp(jax.random.key(0), (3, 8, 1))),
-        r"ann1: need a jaxnav.nn.Net \(layers, offset, scale\), got list",
+        r"ann1: need a jaxnav.learn._nn.Net \(layers, offset, scale\), got list",
     ),
     "weights as nested Python lists": (
         lambda: dict(ann1=_net((3, 1))._replace(layers=[([[0.1], [0.2], [0.3]], jnp.zeros(1))])),
@@ -799,7 +799,7 @@ def test_jax_rebuilds_skip_the_construction_checks():
 
 
 def test_rollout_refuses_a_trajectory_larger_than_the_memory(monkeypatch):
-    import jaxnav.checks
+    import jaxnav._checks
 
     ws = jaxnav.sample_workspaces(jax.random.key(0), 8, jaxnav.WorkspaceConfig(n_obstacles=(1, 2)))
     cfg = jaxnav.SimConfig(steps=100, save_every=1)
@@ -811,7 +811,7 @@ def test_rollout_refuses_a_trajectory_larger_than_the_memory(monkeypatch):
 
 
 def test_reproduce_refuses_an_unwritable_folder_before_any_work():
-    from jaxnav.reproduce import reproduce
+    from jaxnav.paper._reproduce import reproduce
 
     with pytest.raises(jaxnav.JaxnavError, match="out_dir /proc/jaxnav-out: cannot write there"):
         reproduce("/proc/jaxnav-out", preset="quick", progress=False)

@@ -7,7 +7,7 @@ import stat
 
 import pytest
 
-from jaxnav.benchmark import run_benchmark
+from jaxnav.bench._benchmark import run_benchmark
 
 
 @pytest.mark.slow  # about a minute: it compiles every variant and three gradients

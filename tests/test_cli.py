@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav import cli, io
-from jaxnav.status import Status
+from jaxnav.cli import _main as cli
+from jaxnav.runs import _io as io
+from jaxnav.sim._status import Status
 
 
 def run(argv, capsys):
@@ -244,7 +245,7 @@ def test_evaluate_subprocess(evaluate_subprocess):
     assert summary["n"] == 64
     for field in ("success_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate", "numerical_rate"):
         assert 0.0 <= summary[field] <= 1.0
-    rates = sum(summary[f"{k}_rate"] for k, _ in jaxnav.metrics.RATE_FIELDS)
+    rates = sum(summary[f"{k}_rate"] for k, _ in jaxnav.sim._metrics.RATE_FIELDS)
     assert rates == pytest.approx(1.0)
     lo, hi = summary["success_ci95"]
     assert lo <= summary["success_rate"] <= hi

@@ -22,8 +22,11 @@ import jax
 import pytest
 
 import jaxnav
-from jaxnav import benchmark, checks, cli, io
-from jaxnav.errors import JaxnavError
+from jaxnav import _checks as checks
+from jaxnav._errors import JaxnavError
+from jaxnav.bench import _benchmark as benchmark
+from jaxnav.cli import _main as cli
+from jaxnav.runs import _io as io
 
 # The in-process limit: parsing and the checks take a few milliseconds; the slack is for
 # a loaded machine.
@@ -36,16 +39,16 @@ WORK = [
     (cli, "sample_shares"),
     (cli, "evaluate"),
     (cli, "rollout"),
-    ("jaxnav.sweep", "sweep"),
-    ("jaxnav.suites", "evaluate_suite"),
-    ("jaxnav.finetune", "finetune"),
-    ("jaxnav.reproduce", "reproduce"),
-    ("jaxnav.data", "teacher_demonstrations"),
-    ("jaxnav.data", "load_dataset"),
-    ("jaxnav.train", "train_controller"),
-    ("jaxnav.record", "SliderRecorder"),
-    ("jaxnav.distributed", "initialize"),
-    ("jaxnav.distributed", "set_cpu_devices"),
+    ("jaxnav.runs._sweep", "sweep"),
+    ("jaxnav.runs._suites", "evaluate_suite"),
+    ("jaxnav.learn._finetune", "finetune"),
+    ("jaxnav.paper._reproduce", "reproduce"),
+    ("jaxnav.learn._data", "teacher_demonstrations"),
+    ("jaxnav.learn._data", "load_dataset"),
+    ("jaxnav.learn._train", "train_controller"),
+    ("jaxnav.learn._record", "SliderRecorder"),
+    ("jaxnav.runs._distributed", "initialize"),
+    ("jaxnav.runs._distributed", "set_cpu_devices"),
     (benchmark, "run_benchmark"),
 ]
 
@@ -431,7 +434,7 @@ class TestOneParserOneHandler:
 
 
 class TestProbeOutput:
-    """`jaxnav.io.probe_output` itself."""
+    """`jaxnav.runs._io.probe_output` itself."""
 
     def test_creates_the_directory_and_leaves_nothing(self, tmp_path):
         path = tmp_path / "a" / "b"

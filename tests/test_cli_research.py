@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav import cli, io
+from jaxnav.cli import _main as cli
+from jaxnav.runs import _io as io
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -234,7 +235,7 @@ def test_evaluate_and_sweep_the_mlp_controller(tiny_net, tmp_path, capsys):
 
 
 def test_finetune_writes_its_files(tiny_net, tmp_path, capsys):
-    from jaxnav.netfile import load_mlp
+    from jaxnav.learn._netfile import load_mlp
 
     out = tmp_path / "ft"
     argv = ["finetune", "--params", tiny_net, "--iterations", "2", "--batch", "16", "--steps", "32", "--window", "16"]

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.mlp import MLPController
-from jaxnav.nn import init_mlp, make_net
+from jaxnav.learn._mlp import MLPController
+from jaxnav.learn._nn import init_mlp, make_net
 
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 B, K, STEPS = 8, 4, 128
@@ -104,7 +104,7 @@ def test_top_level_rollout_equals_nested_rollout():
 
 def test_a_second_finetune_call_reuses_the_compiled_step():
     """`finetune` compiles its optimiser step once per setting: new weights, seed or iteration count reuse it."""
-    from jaxnav import finetune as ft
+    from jaxnav.learn import _finetune as ft
 
     fc = ft.FinetuneConfig(iterations=1, batch=4, steps=16, window=8)
     ft.finetune(_mlp(0), jax.random.key(0), fc=fc, progress=False)

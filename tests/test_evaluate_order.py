@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.evaluate import EPISODE_FIELDS, evaluate_arrays, run_order
-from jaxnav.integrate import simulate
+from jaxnav.runs._evaluate import EPISODE_FIELDS, evaluate_arrays, run_order
+from jaxnav.sim._integrate import simulate
 
 # The two drivers run the same per-episode functions, compiled in other contexts: the
 # statuses agree exactly, the real-valued fields to float32 round-off.

@@ -1,13 +1,13 @@
 """The fast path kept honest: approximation error bounds, and statuses equal to the plain formulas.
 
-`jaxnav.fastmath` replaces `sin`, `cos`, `atan2`, `rsqrt` and `tanh` by polynomials
+`jaxnav._fast.fastmath` replaces `sin`, `cos`, `atan2`, `rsqrt` and `tanh` by polynomials
 and rationals for float32 inputs. These tests check each documented bound on dense
 grids and by hypothesis, exactness in float64, the derivatives, the fused
 observation against the textbook formulas, the MLP's `tanh_form` against the
 plain network, and finally that the float32 fast path ends 10,000 episodes with
 the same status as the plain float64 formulas on at least 99.9 % of them: for
 the teacher a NumPy implementation of the same step
-(`jaxnav.benchmark.numpy_teacher_run`), for a trained MLP controller the plain
+(`jaxnav.bench.numpy_teacher_run`), for a trained MLP controller the plain
 networks (`fast=False`) in float64.
 """
 
@@ -18,17 +18,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
 import jaxnav
-from jaxnav import fastmath
-from jaxnav.benchmark import numpy_teacher_run
-from jaxnav.netfile import load_mlp
-from jaxnav.nn import init_mlp, make_net, net_apply, net_apply_fast, tanh_form
-from jaxnav.observe import geometry, observe
+from jaxnav._fast import fastmath as fastmath
+from jaxnav.bench._benchmark import numpy_teacher_run
+from jaxnav.learn._netfile import load_mlp
+from jaxnav.learn._nn import init_mlp, make_net, net_apply, net_apply_fast, tanh_form
+from jaxnav.sim._observe import geometry, observe
 
-observe_module = importlib.import_module("jaxnav.observe")  # `jaxnav.observe` is the facade's function
+observe_module = importlib.import_module("jaxnav.sim._observe")  # `jaxnav.observe` is the facade's function
 TRAINED_MLP = Path(__file__).resolve().parents[1] / "experiments" / "results" / "finetune_mlp.npz"
 
 F32 = st.floats(width=32, allow_nan=False, allow_infinity=False, allow_subnormal=False)  # XLA CPU flushes subnormals

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav import finetune as ft
-from jaxnav.mlp import MLPController
-from jaxnav.nn import init_mlp, make_net
+from jaxnav.learn import _finetune as ft
+from jaxnav.learn._mlp import MLPController
+from jaxnav.learn._nn import init_mlp, make_net
 
 
 # Width 3: tracing and compiling a gradient through the rollout grows with the number of

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav import finetune as ft
-from jaxnav import workspace
-from jaxnav.mlp import MLPController
-from jaxnav.nn import init_mlp, make_net
-from jaxnav.suites import SUITES, sample_suite
+from jaxnav.learn import _finetune as ft
+from jaxnav.learn._mlp import MLPController
+from jaxnav.learn._nn import init_mlp, make_net
+from jaxnav.runs._suites import SUITES, sample_suite
+from jaxnav.sim import _workspace as workspace
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -12,10 +12,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from jaxnav import io
-from jaxnav.errors import JaxnavError
-from jaxnav.metrics import Episodes
-from jaxnav.status import Status
+from jaxnav._errors import JaxnavError
+from jaxnav.runs import _io as io
+from jaxnav.sim._metrics import Episodes
+from jaxnav.sim._status import Status
 
 
 def _leftovers(directory) -> list[str]:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.metrics import Episodes, summarize
+from jaxnav.sim._metrics import Episodes, summarize
 
 S = jaxnav.Status
 Z95 = 1.959963984540054

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.errors import JaxnavError
-from jaxnav.mlp import MLPController, encode
-from jaxnav.nn import init_mlp, make_net
+from jaxnav._errors import JaxnavError
+from jaxnav.learn._mlp import MLPController, encode
+from jaxnav.learn._nn import init_mlp, make_net
 
 
 def _constant_net(value, act):

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.cli_nn import load_mlp_controller
-from jaxnav.data import empty_dataset, save_dataset
-from jaxnav.errors import JaxnavError
-from jaxnav.mlp import MLPController
-from jaxnav.netfile import load_mlp, load_npz, save_mlp, save_npz
-from jaxnav.nn import init_mlp, make_net
+from jaxnav._errors import JaxnavError
+from jaxnav.cli._nn import load_mlp_controller
+from jaxnav.learn._data import empty_dataset, save_dataset
+from jaxnav.learn._mlp import MLPController
+from jaxnav.learn._netfile import load_mlp, load_npz, save_mlp, save_npz
+from jaxnav.learn._nn import init_mlp, make_net
 
 
 def _controller(width=5, encoding="relative", seed=0):

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav.errors import JaxnavError
-from jaxnav.nn import (
+from jaxnav._errors import JaxnavError
+from jaxnav.learn._nn import (
     activation,
     activation_derivative,
     fit_scaling,

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav import io, plot
-from jaxnav.status import Status
+from jaxnav.runs import _io as io
+from jaxnav.sim._status import Status
+from jaxnav.viz import _plot as plot
 
 CFG = jaxnav.SimConfig(dt=0.1, v0=3.0, d_max=2.0, robot_radius=0.25, target_radius=1.0, save_every=5)
 

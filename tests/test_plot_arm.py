@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav import cli, io, plot
-from jaxnav.status import Status
+from jaxnav.cli import _main as cli
+from jaxnav.runs import _io as io
+from jaxnav.sim._status import Status
+from jaxnav.viz import _plot as plot
 
 CFG = jaxnav.SimConfig(dt=0.1, v0=3.0, d_max=2.0, robot_radius=0.25, target_radius=1.0, save_every=5)
 ARM = jaxnav.RPArm(r1=5.0, r_max=30.0, base=(0.0, 0.0))

@@ -8,9 +8,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import jaxnav  # noqa: E402
-from jaxnav.data import load_dataset  # noqa: E402
-from jaxnav.errors import JaxnavError  # noqa: E402
-from jaxnav.record import SliderRecorder  # noqa: E402
+from jaxnav._errors import JaxnavError  # noqa: E402
+from jaxnav.learn._data import load_dataset  # noqa: E402
+from jaxnav.learn._record import SliderRecorder  # noqa: E402
 
 CFG = jaxnav.SimConfig(dt=0.2)
 

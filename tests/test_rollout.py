@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.observe import FAR
+from jaxnav.sim._observe import FAR
 
 S = jaxnav.Status
 PER_EPISODE = ("status", "time", "path_length", "min_clearance", "final_distance", "max_abs_eps", "max_lyapunov_rise")

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 import jaxnav
-import jaxnav.io
-from jaxnav import distributed
-from jaxnav.evaluate import EPISODE_FIELDS
-from jaxnav.resume import RunDir, evaluate_resumable, run_fingerprint
+import jaxnav.runs._io
+from jaxnav.runs import _distributed as distributed
+from jaxnav.runs._evaluate import EPISODE_FIELDS
+from jaxnav.runs._resume import RunDir, evaluate_resumable, run_fingerprint
 
 HELPERS = Path(__file__).parent / "helpers"
 
@@ -64,7 +64,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert not (tmp_path / "a.npz").exists()
     # No partial chunk file: every chunk file present loads (a killed write leaves only a hidden temp file).
     for f in (run / "chunks").glob("chunk_*.npz"):
-        jaxnav.io.load_npz(f)
+        jaxnav.runs._io.load_npz(f)
     before = {f.name: f.stat().st_mtime_ns for f in (run / "chunks").glob("chunk_*.npz")}
 
     resumed = subprocess.run(
@@ -174,7 +174,9 @@ def test_process_share_is_plain_sampling_in_one_process():
         jaxnav.sample_shares(jax.random.key(0), 7, shares=2)
 
 
-_DEVICES = "import jax; from jaxnav.distributed import set_cpu_devices; set_cpu_devices({n}); print(jax.device_count())"
+_DEVICES = (
+    "import jax; from jaxnav.runs._distributed import set_cpu_devices; set_cpu_devices({n}); print(jax.device_count())"
+)
 
 
 @pytest.mark.parametrize(

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.metrics import LYAPUNOV_TOL
+from jaxnav.sim._metrics import LYAPUNOV_TOL
 
 S = jaxnav.Status
 

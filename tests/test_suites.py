@@ -9,15 +9,16 @@ import math
 import jax
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
 import jaxnav
-from jaxnav import cli, suites, workspace
-from jaxnav.errors import JaxnavError
-from jaxnav.status import Status
-from jaxnav.suites import SUITES, decode_statuses, encode_statuses, paired_sign_test, sample_suite, sign_test_p
-from jaxnav.workspace import validate_geometry
+from jaxnav._errors import JaxnavError
+from jaxnav.cli import _main as cli
+from jaxnav.runs import _suites as suites
+from jaxnav.runs._suites import SUITES, decode_statuses, encode_statuses, paired_sign_test, sample_suite, sign_test_p
+from jaxnav.sim import _workspace as workspace
+from jaxnav.sim._status import Status
+from jaxnav.sim._workspace import validate_geometry
 
 N = 64  # worlds per draw in these tests
 BLOCK = 128  # a smaller sampling block: every suite draws and compiles in well under a second
@@ -355,9 +356,9 @@ def run(argv, capsys):
 @pytest.fixture(scope="module")
 def tiny_net(tmp_path_factory):
     """A randomly initialised 3-3-1 / 3-3-1 network file."""
-    from jaxnav.mlp import MLPController
-    from jaxnav.netfile import save_mlp
-    from jaxnav.nn import init_mlp, make_net
+    from jaxnav.learn._mlp import MLPController
+    from jaxnav.learn._netfile import save_mlp
+    from jaxnav.learn._nn import init_mlp, make_net
 
     k1, k2 = jax.random.split(jax.random.key(0))
     ctl = MLPController(ann1=make_net(init_mlp(k1, (3, 3, 1))), ann2=make_net(init_mlp(k2, (3, 3, 1))))

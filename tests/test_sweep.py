@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.sweep import expand_grid, plot_heatmap, plot_success_vs, sweep
+from jaxnav.runs._sweep import expand_grid, plot_heatmap, plot_success_vs, sweep
 
 CONTROLLERS = {"teacher": jaxnav.TeacherController(), "apf": jaxnav.APFController()}
 

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav import cli_nn
-from jaxnav.data import (
+from jaxnav._errors import JaxnavError
+from jaxnav.cli import _nn as cli_nn
+from jaxnav.learn._data import (
     Dataset,
     balance,
     label_stats,
@@ -21,8 +22,7 @@ from jaxnav.data import (
     split,
     teacher_demonstrations,
 )
-from jaxnav.errors import JaxnavError
-from jaxnav.train import (
+from jaxnav.learn._train import (
     TrainConfig,
     grid,
     history_rows,
@@ -96,7 +96,7 @@ def test_paper_rule_is_sgd_on_half_squared_error():
     for acts in (("tanh", "tanh"), ("sigmoid", "sigmoid")):
 
         def loss(q, acts=acts):
-            return 0.5 * jnp.sum((jaxnav.nn.mlp_apply(q, x, *acts) - d) ** 2)
+            return 0.5 * jnp.sum((jaxnav.learn._nn.mlp_apply(q, x, *acts) - d) ** 2)
 
         g = jax.jit(jax.grad(loss))(p)
         want = jax.tree.map(lambda a, b: a - ETA * b, p, g)
@@ -117,7 +117,7 @@ def _three_class_set(n, seed):
 
 
 def _accuracy(layers, x, y):
-    pred = np.asarray(jaxnav.nn.mlp_apply(layers, jnp.asarray(x)))[:, 0]
+    pred = np.asarray(jaxnav.learn._nn.mlp_apply(layers, jnp.asarray(x)))[:, 0]
     return float(np.mean(np.clip(np.round(pred), -1, 1) == y))
 
 
@@ -244,7 +244,7 @@ def test_train_controller_and_cli(tmp_path):
     rep = train_controller(demos, width=8, encoding="relative", config=cfg)
     m = rep.val_metrics
     assert m["direction_accuracy"] > 0.85 and m["angle_mae_deg"] < 15, m  # untrained: ~0.5, 30-40 deg
-    assert isinstance(rep.controller, jaxnav.mlp.MLPController) and rep.controller.widths == (8, 8)
+    assert isinstance(rep.controller, jaxnav.learn._mlp.MLPController) and rep.controller.widths == (8, 8)
 
     parser = argparse.ArgumentParser(prog="jaxnav")
     sub = parser.add_subparsers(dest="command")

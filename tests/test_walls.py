@@ -10,10 +10,10 @@ import pytest
 
 import jaxnav
 from jaxnav import Status
-from jaxnav.data import features_at
-from jaxnav.mlp import FEATURE_NAMES, encode
-from jaxnav.nn import Net, init_mlp
-from jaxnav.observe import FAR, observe
+from jaxnav.learn._data import features_at
+from jaxnav.learn._mlp import FEATURE_NAMES, encode
+from jaxnav.learn._nn import Net, init_mlp
+from jaxnav.sim._observe import FAR, observe
 
 
 def _empty(start, target, size=(30.0, 25.0)):

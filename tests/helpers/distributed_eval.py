@@ -5,7 +5,7 @@ import sys
 import jax
 import numpy as np
 
-from jaxnav import distributed
+from jaxnav.runs import _distributed as distributed
 
 coordinator, n_proc, pid, out_file = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 distributed.initialize(coordinator, n_proc, pid)

@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 import jaxnav
-from jaxnav.resume import evaluate_resumable
+from jaxnav.runs._resume import evaluate_resumable
 
 run_dir, out_file = sys.argv[1], sys.argv[2]
 ws = jaxnav.sample_workspaces(jax.random.key(7), 96, jaxnav.WorkspaceConfig(n_obstacles=(3, 8)))

@@ -1,0 +1,5 @@
+"""The `jaxnav` command line."""
+
+from jaxnav.cli._main import main as main
+
+__all__ = ["main"]

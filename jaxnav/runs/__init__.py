@@ -1,0 +1,61 @@
+"""Monte Carlo runs built on the simulator: chunked and length-aware evaluation, resumable and
+multi-process runs, parameter sweeps, the named hard-world suites and result files.
+"""
+
+from jaxnav.runs._distributed import (
+    evaluate_distributed as evaluate_distributed,
+    initialize as initialize,
+    set_cpu_devices as set_cpu_devices,
+)
+from jaxnav.runs._evaluate import (
+    CHUNK_SIZE as CHUNK_SIZE,
+    EPISODE_FIELDS as EPISODE_FIELDS,
+    Progress as Progress,
+    evaluate as evaluate,
+    evaluate_arrays as evaluate_arrays,
+    run_order as run_order,
+)
+from jaxnav.runs._io import load_episodes as load_episodes, save_episodes as save_episodes
+from jaxnav.runs._resume import RunDir as RunDir, evaluate_resumable as evaluate_resumable
+from jaxnav.runs._suites import (
+    SUITES as SUITES,
+    SignTest as SignTest,
+    Suite as Suite,
+    SuiteResult as SuiteResult,
+    evaluate_suite as evaluate_suite,
+    get_suite as get_suite,
+    paired_sign_test as paired_sign_test,
+    sample_suite as sample_suite,
+    sign_test_table as sign_test_table,
+    suite_table as suite_table,
+)
+from jaxnav.runs._sweep import SweepResult as SweepResult, expand_grid as expand_grid, sweep as sweep
+
+__all__ = [
+    "CHUNK_SIZE",
+    "EPISODE_FIELDS",
+    "Progress",
+    "RunDir",
+    "SUITES",
+    "SignTest",
+    "Suite",
+    "SuiteResult",
+    "SweepResult",
+    "evaluate",
+    "evaluate_arrays",
+    "evaluate_distributed",
+    "evaluate_resumable",
+    "evaluate_suite",
+    "expand_grid",
+    "get_suite",
+    "initialize",
+    "load_episodes",
+    "paired_sign_test",
+    "run_order",
+    "sample_suite",
+    "save_episodes",
+    "set_cpu_devices",
+    "sign_test_table",
+    "suite_table",
+    "sweep",
+]

@@ -1,0 +1,218 @@
+"""Monte Carlo evaluation: chunked, sharded over local devices, no trajectories kept."""
+
+from __future__ import annotations
+
+import sys
+import time
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import AxisType, NamedSharding, PartitionSpec as P
+
+from jaxnav._checks import check_count
+from jaxnav.sim._config import SimConfig
+from jaxnav.sim._integrate import check_inputs, final_episode, simulate
+from jaxnav.sim._metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
+from jaxnav.sim._robots import PointMass
+from jaxnav.sim._workspace import Workspace
+
+# Episodes per compiled call (a queue), and the lanes that run them. A lane whose
+# episode has ended takes the next one, so no lane waits for a chunk's slowest episode
+# (docs/performance.md has the episodes per second). 1,024 lanes keep the obstacle
+# arrays of the running episodes in cache.
+CHUNK_SIZE = 16384
+SLOTS = 1024
+
+EPISODE_FIELDS = (
+    "status",
+    "time",
+    "path_length",
+    "min_clearance",
+    "final_distance",
+    "max_abs_eps",
+    "max_lyapunov_rise",
+    "d0",
+    "t_star",
+)
+
+
+@partial(jax.jit, static_argnames=("block",))
+def _final_batch(ws: tuple, controller, cfg: SimConfig, robot, block: int = 64) -> dict:
+    return jax.vmap(lambda w: final_episode(w, controller, cfg, robot, block=block))(ws)
+
+
+@partial(jax.jit, static_argnames=("slots", "block"))
+def _final_queue(ws: tuple, controller, cfg: SimConfig, robot, slots: int, block: int = 64) -> dict:
+    return simulate(ws, controller, cfg, robot, trajectory=False, block=block, slots=slots)
+
+
+def batch_mesh() -> jax.sharding.Mesh:
+    """A one-axis mesh named `batch` over all local devices."""
+    # Auto axes: XLA propagates the batch sharding through the while loop itself.
+    return jax.make_mesh(
+        (jax.local_device_count(),), ("batch",), devices=jax.local_devices(), axis_types=(AxisType.Auto,)
+    )
+
+
+def _pad_chunk(host: list, lo: int, hi: int, size: int) -> tuple:
+    """Rows lo:hi of every (NumPy) leaf, padded to `size` rows by repeating the first row."""
+    idx = np.arange(lo, lo + size)
+    idx = np.where(idx < hi, idx, lo)
+    return tuple(jnp.asarray(leaf[idx]) for leaf in host)
+
+
+class Progress:
+    """Prints one line per chunk to stderr: done, rate, estimated time left."""
+
+    def __init__(self, label: str = "evaluate", stream=None):
+        self.label, self.stream, self.t0 = label, stream or sys.stderr, time.perf_counter()
+
+    def __call__(self, done: int, total: int) -> None:
+        dt = time.perf_counter() - self.t0
+        rate = done / dt if dt > 0 else float("nan")
+        eta = (total - done) / rate if rate > 0 else float("nan")
+        print(
+            f"{self.label}: {done:,}/{total:,} episodes ({100 * done / total:.0f}%), "
+            f"{rate:,.0f} episodes/s, {dt:.1f} s elapsed, ~{eta:.0f} s left",
+            file=self.stream,
+            flush=True,
+        )
+
+
+def evaluate_arrays(
+    ws: Workspace,
+    controller,
+    cfg: SimConfig,
+    robot=None,
+    *,
+    chunk_size: int = CHUNK_SIZE,
+    progress=None,
+    on_chunk=None,
+    load_chunk=None,
+    length_aware: bool = True,
+) -> dict:
+    """Runs every episode of `ws` to its end and returns per-episode NumPy arrays.
+
+    The batch is cut into chunks of `chunk_size` episodes (the last one padded), each
+    run by one jit-compiled call, so memory stays bounded whatever `B` is. With
+    several local devices each chunk is sharded over them along the batch axis.
+
+    Under eq. (2) an episode lasts about `t* = d0 (d0 - rT) / (v0 rT)`, which grows
+    like `d0^2`, and a time-out lasts the whole horizon. By default (`length_aware`)
+    a chunk is a queue run in `SLOTS` lanes: a lane whose episode has ended takes the
+    next one, and the episodes are queued longest first (by start-target distance
+    `d0`), so the last ones to finish are short. Results come back in the given
+    order. With `length_aware=False` each chunk runs all its episodes side by side
+    until the slowest has ended, in the given order. Both run the same per-episode
+    functions, compiled in other contexts: statuses agree (10,000 of 10,000 default
+    workspaces, teacher and APF), real-valued fields to float32 round-off (relative
+    differences up to about 1e-6). Each is deterministic: same inputs, same bits.
+
+    Args:
+        ws, controller, cfg, robot: as for `rollout`.
+        chunk_size: the most episodes per compiled call (None: `CHUNK_SIZE`); the batch is cut into
+            `ceil(B / chunk_size)` equal chunks, each rounded up to a multiple of the device count.
+        progress: None, True (print to stderr) or a callable `(done, total)`.
+        on_chunk: optional `(index, lo, hi, arrays) -> None` called after each computed chunk.
+        load_chunk: optional `(index, lo, hi) -> arrays or None`; a chunk it returns is
+            taken as done and not computed (how resumable runs skip finished work).
+            With `length_aware`, `lo:hi` index the episodes in queue order (by
+            `d0`, longest first; deterministic, so a rerun cuts the same chunks).
+        length_aware: queue the episodes in refilled lanes, longest first (see above).
+
+    Returns:
+        A dict of `[B]` arrays named as in `EPISODE_FIELDS`.
+    """
+    robot = PointMass() if robot is None else robot
+    if isinstance(cfg, SimConfig):
+        cfg = cfg.replace(save_every=0)  # no trajectory is kept, so its spacing must not matter
+    check_inputs(ws, cfg, robot)
+    chunk_size = CHUNK_SIZE if chunk_size is None else check_count(chunk_size, "chunk_size")
+    b = ws.batch_size
+    n_dev = jax.local_device_count()
+    # As many chunks as `chunk_size` needs, made equal: 20,000 episodes in chunks of at
+    # most 16,384 run as 2 x 10,000, not 16,384 + 3,616 padded to 16,384.
+    n_chunks = -(-b // int(chunk_size))
+    size = -(-b // n_chunks)
+    size = -(-size // n_dev) * n_dev
+    sharding = NamedSharding(batch_mesh(), P("batch")) if n_dev > 1 else None
+    if progress is True:
+        progress = Progress()
+    out = {k: [] for k in EPISODE_FIELDS}
+    host = [np.asarray(leaf) for leaf in ws]
+    order = run_order(host[0], host[1]) if length_aware else None
+    if order is not None:
+        host = [leaf[order] for leaf in host]
+    n_chunks = -(-b // size)
+    for i in range(n_chunks):
+        lo, hi = i * size, min(b, (i + 1) * size)
+        res = load_chunk(i, lo, hi) if load_chunk is not None else None
+        if res is None:
+            chunk = _pad_chunk(host, lo, hi, size)
+            if sharding is not None:
+                chunk = jax.device_put(chunk, sharding)
+            if length_aware:
+                res = _final_queue(chunk, controller, cfg, robot, slots=SLOTS)
+            else:
+                res = _final_batch(chunk, controller, cfg, robot)
+            res = {k: np.asarray(v)[: hi - lo] for k, v in res.items()}
+            if on_chunk is not None:
+                on_chunk(i, lo, hi, res)
+        for k in EPISODE_FIELDS:
+            out[k].append(res[k])
+        if progress:
+            progress(hi, b)
+    arrays = {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in out.items()}
+    if order is not None and b:
+        for k, v in arrays.items():
+            given = np.empty_like(v)
+            given[order] = v
+            arrays[k] = given
+    return arrays
+
+
+def run_order(start, target) -> np.ndarray:
+    """Episode indices sorted by start-target distance `d0`, longest first (stable; NumPy, on the host).
+
+    Args:
+        start: `[B, 2]` start positions.
+        target: `[B, 2]` target positions.
+
+    Returns:
+        `[B]` int64 permutation: `order[j]` is the episode run in position `j`.
+    """
+    start, target = np.asarray(start, np.float64), np.asarray(target, np.float64)
+    d0 = np.hypot(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])
+    return np.argsort(-d0, kind="stable")
+
+
+def evaluate(
+    ws: Workspace,
+    controller,
+    cfg: SimConfig,
+    robot=None,
+    *,
+    chunk_size: int = CHUNK_SIZE,
+    progress=None,
+    lyapunov_tol: float = LYAPUNOV_TOL,
+) -> Summary:
+    """Monte Carlo evaluation of a controller on a batch of workspaces.
+
+    Args:
+        ws: a `Workspace` with `B` episodes (any size: it is chunked).
+        controller: any controller pytree.
+        cfg: a `SimConfig` (`save_every` is ignored: no trajectory is kept).
+        robot: None (point mass) or an `RPArm`.
+        chunk_size: episodes per compiled call.
+        progress: None, True (a line per chunk on stderr) or a callable `(done, total)`.
+        lyapunov_tol: largest rise of `L` between steps, relative to `L(0)`, still
+            counted as monotone.
+
+    Returns:
+        A `Summary` (`.to_dict()` is JSON-ready) whose `.episodes` holds the
+        per-episode arrays.
+    """
+    arrays = evaluate_arrays(ws, controller, cfg, robot, chunk_size=chunk_size, progress=progress)
+    return summarize(Episodes.from_arrays(arrays, float(cfg.target_radius)), lyapunov_tol)

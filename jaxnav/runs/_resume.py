@@ -1,0 +1,133 @@
+"""Resumable evaluations: every finished chunk is a file, a rerun skips what is done.
+
+A run directory holds `manifest.json` (a fingerprint of everything that
+determines the results) and `chunks/chunk_NNNNN.npz`, each written atomically.
+A rerun with the same inputs loads the chunks that exist and computes only the
+rest; since each chunk's result depends only on its own episodes, the final
+arrays are bit-identical to an uninterrupted run. A directory that holds a
+different run is refused rather than mixed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxnav._errors import JaxnavError
+from jaxnav.runs._evaluate import CHUNK_SIZE, EPISODE_FIELDS, evaluate_arrays
+from jaxnav.runs._io import load_npz, read_json, save_npz, write_json
+from jaxnav.sim._metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
+from jaxnav.sim._robots import PointMass
+
+
+def fingerprint(*trees) -> str:
+    """SHA-256 over the structure, dtypes, shapes and bytes of pytrees (hex, 16 chars)."""
+    h = hashlib.sha256()
+    for tree in trees:
+        leaves, treedef = jax.tree.flatten(tree)
+        h.update(str(treedef).encode())
+        for leaf in leaves:
+            a = np.asarray(leaf)
+            h.update(f"{a.dtype}{a.shape}".encode())
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
+
+
+def run_fingerprint(ws, controller, cfg, robot, chunk_size: int) -> str:
+    """The fingerprint of a resumable evaluation: its inputs, chunking and device count.
+
+    "d0-order" stands for the order in which `evaluate_arrays` runs the episodes
+    (by `d0`, longest first): chunk files hold rows of that order.
+    """
+    return fingerprint(tuple(ws), controller, cfg, robot, int(chunk_size), jax.local_device_count(), "d0-order")
+
+
+class RunDir:
+    """A directory of finished chunks for one set of inputs.
+
+    Args:
+        path: the directory (created if missing).
+        fp: the inputs' fingerprint.
+        meta: extra JSON-ready facts kept in the manifest.
+
+    Raises:
+        JaxnavError: if `path` already holds a run with another fingerprint.
+    """
+
+    def __init__(self, path, fp: str, meta: dict | None = None):
+        self.path = Path(path)
+        self.chunks = self.path / "chunks"
+        self.chunks.mkdir(parents=True, exist_ok=True)
+        for stale in self.chunks.glob(".chunk_*.tmp"):  # left by a process killed mid-write
+            stale.unlink(missing_ok=True)
+        manifest = self.path / "manifest.json"
+        if manifest.exists():
+            old = read_json(manifest).get("fingerprint")
+            if old != fp:
+                raise JaxnavError(
+                    f"{self.path}: holds the chunks of another run (fingerprint {old}, this run {fp}); "
+                    "use another output directory or remove it"
+                )
+        else:
+            write_json(manifest, {"fingerprint": fp, **(meta or {})})
+        self.fp = fp
+
+    def _file(self, i: int) -> Path:
+        return self.chunks / f"chunk_{i:05d}.npz"
+
+    def load(self, i: int, lo: int, hi: int) -> dict | None:
+        """The arrays of chunk `i` if a complete file for rows `lo:hi` exists, else None."""
+        f = self._file(i)
+        if not f.exists():
+            return None
+        try:
+            arrays = load_npz(f)
+        except JaxnavError:
+            return None  # a damaged file is recomputed, never trusted
+        if int(arrays.get("_lo", -1)) != lo or int(arrays.get("_hi", -1)) != hi:
+            return None
+        if any(k not in arrays or arrays[k].shape != (hi - lo,) for k in EPISODE_FIELDS):
+            return None
+        return {k: arrays[k] for k in EPISODE_FIELDS}
+
+    def save(self, i: int, lo: int, hi: int, arrays: dict) -> None:
+        save_npz(self._file(i), {**arrays, "_lo": np.int64(lo), "_hi": np.int64(hi)})
+
+    def done(self) -> int:
+        """Number of chunk files present."""
+        return len(list(self.chunks.glob("chunk_*.npz")))
+
+
+def evaluate_resumable(
+    ws,
+    controller,
+    cfg,
+    robot=None,
+    *,
+    run_dir,
+    chunk_size: int = CHUNK_SIZE,
+    progress=None,
+    lyapunov_tol: float = LYAPUNOV_TOL,
+) -> Summary:
+    """`jaxnav.evaluate` that keeps each finished chunk in `run_dir` and skips it on a rerun.
+
+    Args:
+        ws, controller, cfg, robot, chunk_size, progress, lyapunov_tol: as for `evaluate`.
+        run_dir: directory for the manifest and chunk files.
+
+    Returns:
+        The `Summary`, bit-identical to an uninterrupted `evaluate` with the same chunking.
+
+    Raises:
+        JaxnavError: for bad input, or if `run_dir` holds a different run.
+    """
+    robot = PointMass() if robot is None else robot
+    fp = run_fingerprint(ws, controller, cfg, robot, chunk_size)
+    run = RunDir(run_dir, fp, {"episodes": ws.batch_size, "chunk_size": int(chunk_size)})
+    arrays = evaluate_arrays(
+        ws, controller, cfg, robot, chunk_size=chunk_size, progress=progress, on_chunk=run.save, load_chunk=run.load
+    )
+    return summarize(Episodes.from_arrays(arrays, float(cfg.target_radius)), lyapunov_tol)

@@ -1,0 +1,344 @@
+"""Hyperparameter sweeps that compile once, resume after a crash and plot themselves.
+
+Every swept value is a traced leaf (of `SimConfig`, of the controller) or changes
+only the workspaces' contents; obstacle counts are padded to the largest one
+with the mask and all configurations share one step count. So a sweep compiles
+once per controller type (and MLP shape), however many configurations it has.
+Workspaces are common random numbers: the same key for every configuration with
+the same obstacle settings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav._checks import check_count
+from jaxnav._errors import JaxnavError
+from jaxnav.runs._evaluate import _final_batch, evaluate
+from jaxnav.runs._io import read_json, save_figure, write_csv, write_json
+from jaxnav.runs._resume import evaluate_resumable, fingerprint
+from jaxnav.sim._config import SimConfig, horizon_steps
+from jaxnav.sim._workspace import WorkspaceConfig, pad_obstacles, sample_workspaces
+
+SIM_KEYS = ("v0", "d_max", "dt", "robot_radius", "target_radius")
+WS_KEYS = ("n_obstacles", "radius_range")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """Rows (one dict per configuration: its values and every summary field), and facts."""
+
+    rows: list
+    steps: int
+    compilations: int
+    seconds: float
+
+
+def expand_grid(grid: Mapping[str, Sequence]) -> list[dict]:
+    """Cartesian product of a grid, in key order (the last key varies fastest)."""
+    for k, values in grid.items():
+        if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or len(values) == 0:
+            raise JaxnavError(f"grid[{k!r}]: need a non-empty list of values, got {values!r}")
+    keys = list(grid)
+    return [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+
+
+def _ws_config(base: WorkspaceConfig, point: dict) -> WorkspaceConfig:
+    changes = {}
+    if "n_obstacles" in point:
+        k = point["n_obstacles"]
+        changes["n_obstacles"] = tuple(k) if isinstance(k, (tuple, list)) else (int(k), int(k))
+    if "radius_range" in point:
+        changes["radius_range"] = tuple(float(r) for r in point["radius_range"])
+    return dataclasses.replace(base, **changes)
+
+
+def _controller(controllers: Mapping, point: dict):
+    name = point["controller"]
+    if name not in controllers:
+        raise JaxnavError(f"controller: {name!r} is not one of {sorted(controllers)}")
+    ctl = controllers[name]
+    params = {k: v for k, v in point.items() if k not in SIM_KEYS + WS_KEYS + ("controller",)}
+    fields = {f.name for f in dataclasses.fields(ctl)} if dataclasses.is_dataclass(ctl) else set()
+    for k in params:
+        if k not in fields:
+            raise JaxnavError(f"grid[{k!r}]: controller {name!r} has no parameter {k!r} (it has {sorted(fields)})")
+    # Arrays of the leaf's own dtype (not Python floats) so every configuration hits one compilation.
+    return dataclasses.replace(
+        ctl, **{k: jnp.asarray(v, dtype=jnp.asarray(getattr(ctl, k)).dtype) for k, v in params.items()}
+    )
+
+
+def _flat(row: dict) -> dict:
+    """CSV-ready: intervals split into `_lo` / `_hi` columns, tuples as 'a:b'."""
+    out = {}
+    for k, v in row.items():
+        if k.endswith("_ci95") and isinstance(v, (list, tuple)):
+            out[k + "_lo"], out[k + "_hi"] = v
+        elif isinstance(v, (list, tuple)):
+            out[k] = ":".join(str(x) for x in v)
+        else:
+            out[k] = v
+    return out
+
+
+def sweep(
+    grid: Mapping[str, Sequence],
+    controllers: Mapping[str, object],
+    *,
+    n: int,
+    key: jax.Array,
+    cfg: SimConfig | None = None,
+    ws_config: WorkspaceConfig | None = None,
+    robot=None,
+    steps: int | None = None,
+    horizon_factor: float = 2.0,
+    chunk_size: int = 4096,
+    out_dir=None,
+    progress: bool = True,
+) -> SweepResult:
+    """Evaluates every configuration of a grid on `n` sampled workspaces each.
+
+    Args:
+        grid: lists of values keyed by `SimConfig` fields (`v0`, `d_max`, `dt`,
+            `robot_radius`, `target_radius`), controller fields (e.g. `eps_max`,
+            `eta`), `n_obstacles` (ints, or `(min, max)`), `radius_range`
+            (`(min, max)` pairs) and `controller` (names in `controllers`; default all).
+        controllers: name -> controller, e.g. `{"teacher": TeacherController()}`.
+        n: episodes per configuration.
+        key: sampling key, shared by all configurations (common random numbers).
+        cfg: base `SimConfig`; ws_config: base `WorkspaceConfig`; robot: as for `rollout`.
+        steps: one step count for all configurations; default sized by
+            `horizon_steps(..., horizon_factor)` for the slowest configuration.
+        chunk_size: episodes per compiled call.
+        out_dir: if given, each configuration's chunks and summary are kept there
+            and a rerun skips what is finished; `sweep.csv` and `sweep.json` are
+            rewritten after every configuration.
+        progress: print a line per configuration and per chunk to stderr.
+
+    Returns:
+        A `SweepResult`; `compilations` counts the new compilations of the
+        evaluation kernel during the sweep.
+    """
+    cfg = cfg or SimConfig()
+    ws_config = ws_config or WorkspaceConfig()
+    grid = dict(grid)
+    grid.setdefault("controller", list(controllers))
+    unknown = [k for k in grid.get("controller") if k not in controllers]
+    if unknown:
+        raise JaxnavError(f"controller: {unknown} not among {sorted(controllers)}")
+    points = expand_grid(grid)
+    n = check_count(n, "n")
+    t0 = time.perf_counter()
+
+    # Workspaces per obstacle setting, padded to one K.
+    ws_cfgs = {}
+    for p in points:
+        c = _ws_config(ws_config, p)
+        ws_cfgs.setdefault((c.n_obstacles, c.radius_range), c)
+    k_pad = max(max(c.n_obstacles[1], 1) for c in ws_cfgs.values())
+    arm = robot if hasattr(robot, "r1") else None
+    workspaces = {k: pad_obstacles(sample_workspaces(key, n, c, arm=arm), k_pad) for k, c in ws_cfgs.items()}
+
+    def sim(p):
+        return cfg.replace(save_every=0, **{k: float(p[k]) for k in SIM_KEYS if k in p})
+
+    if steps is None:
+        steps = max(horizon_steps(workspaces[_wkey(ws_config, p)], sim(p), horizon_factor, multiple=64) for p in points)
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    rows, cache0 = [], _final_batch._cache_size()
+    for i, p in enumerate(points):
+        ctl = _controller(controllers, p)
+        cfg_i = sim(p).replace(steps=int(steps))
+        ws = workspaces[_wkey(ws_config, p)]
+        label = ", ".join(f"{k}={v}" for k, v in p.items())
+        row_file = None
+        if out is not None:
+            fp = fingerprint(tuple(ws), ctl, cfg_i, robot, chunk_size)
+            row_file = out / "configs" / f"{i:04d}_{fp}.json"
+            if row_file.exists():
+                rows.append(read_json(row_file))
+                if progress:
+                    print(f"sweep: [{i + 1}/{len(points)}] {label}: done earlier, skipped", file=sys.stderr)
+                continue
+        if progress:
+            print(f"sweep: [{i + 1}/{len(points)}] {label}", file=sys.stderr, flush=True)
+        chunk_progress = _ChunkProgress() if progress else None
+        if out is not None:
+            s = evaluate_resumable(
+                ws,
+                ctl,
+                cfg_i,
+                robot,
+                run_dir=out / "runs" / f"{i:04d}",
+                chunk_size=chunk_size,
+                progress=chunk_progress,
+            )
+        else:
+            s = evaluate(ws, ctl, cfg_i, robot, chunk_size=chunk_size, progress=chunk_progress)
+        row = {**{k: _plain(v) for k, v in p.items()}, "steps": int(steps), **s.to_dict()}
+        rows.append(row)
+        if out is not None:
+            row_file.parent.mkdir(exist_ok=True)
+            write_json(row_file, row)
+            write_csv(out / "sweep.csv", [_flat(r) for r in rows])
+        if progress:
+            print(
+                f"sweep:     success {100 * s.success_rate:.1f}% [{100 * s.success_ci95[0]:.1f}, "
+                f"{100 * s.success_ci95[1]:.1f}], collision {100 * s.collision_rate:.1f}%",
+                file=sys.stderr,
+                flush=True,
+            )
+    result = SweepResult(
+        rows=rows, steps=int(steps), compilations=_final_batch._cache_size() - cache0, seconds=time.perf_counter() - t0
+    )
+    if out is not None:
+        write_csv(out / "sweep.csv", [_flat(r) for r in rows])
+        write_json(
+            out / "sweep.json",
+            {"steps": result.steps, "compilations": result.compilations, "configurations": len(rows), "rows": rows},
+        )
+    return result
+
+
+def _wkey(base: WorkspaceConfig, p: dict):
+    c = _ws_config(base, p)
+    return (c.n_obstacles, c.radius_range)
+
+
+def _plain(v):
+    if isinstance(v, (tuple, list)):
+        return [_plain(x) for x in v]
+    if isinstance(v, (np.generic,)):
+        return v.item()
+    return v
+
+
+class _ChunkProgress:
+    def __init__(self):
+        self.t0 = time.perf_counter()
+
+    def __call__(self, done, total):
+        dt = time.perf_counter() - self.t0
+        print(f"sweep:     {done:,}/{total:,} episodes, {dt:.1f} s", file=sys.stderr, flush=True)
+
+
+def _slice(rows: list, fixed: dict) -> list:
+    return [r for r in rows if all(r.get(k) == v for k, v in fixed.items())]
+
+
+def _base_values(rows: list, vary: Sequence[str]) -> dict:
+    """The first value of every swept key not in `vary` (the slice a plot shows)."""
+    keys = [k for k in rows[0] if k in SIM_KEYS + WS_KEYS or k not in _SUMMARY_KEYS]
+    keys = [k for k in keys if k not in vary and k not in ("controller", "steps")]
+    return {k: rows[0][k] for k in keys}
+
+
+_SUMMARY_KEYS = {
+    "n",
+    "success_rate",
+    "success_ci95",
+    "collision_rate",
+    "collision_ci95",
+    "out_of_bounds_rate",
+    "out_of_bounds_ci95",
+    "joint_limit_rate",
+    "joint_limit_ci95",
+    "timeout_rate",
+    "timeout_ci95",
+    "numerical_rate",
+    "numerical_ci95",
+    "time_ratio_median",
+    "path_length_ratio_median",
+    "min_clearance_min",
+    "min_clearance_median",
+    "lyapunov_monotone_rate",
+    "lyapunov_tolerance",
+    "final_distance_median",
+}
+
+
+def plot_success_vs(rows: list, x: str = "n_obstacles", path=None):
+    """Success rate with its 95 % interval against `x`, one line per controller.
+
+    Other swept values are held at their first grid value (stated in the title).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fixed = _base_values(rows, [x])
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    markers, styles = "osD^v<>", ("-", "--", "-.", ":")
+    for j, name in enumerate(dict.fromkeys(r["controller"] for r in rows)):
+        sel = sorted(_slice(rows, {**fixed, "controller": name}), key=lambda r: r[x])
+        if not sel:
+            continue
+        xs = [r[x] for r in sel]
+        ys = np.array([r["success_rate"] for r in sel]) * 100
+        lo = ys - np.array([r["success_ci95"][0] for r in sel]) * 100
+        hi = np.array([r["success_ci95"][1] for r in sel]) * 100 - ys
+        ax.errorbar(xs, ys, yerr=[lo, hi], marker=markers[j % 7], ls=styles[j % 4], capsize=3, label=name, alpha=0.85)
+    ax.set_xlabel(x.replace("_", " "))
+    if all(float(r[x]).is_integer() for r in rows if isinstance(r[x], (int, float))):
+        ax.xaxis.get_major_locator().set_params(integer=True)
+    ax.set_ylabel("success rate (%), 95 % Wilson interval")
+    ax.set_title(", ".join(f"{k}={v}" for k, v in fixed.items()) or "success rate", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    if path is not None:
+        save_figure(fig, path)
+    return fig
+
+
+def plot_heatmap(rows: list, x: str, y: str, controller: str, field: str = "success_rate", path=None):
+    """A heatmap of `field` over two swept keys for one controller (others at their first value)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fixed = {**_base_values(rows, [x, y]), "controller": controller}
+    sel = _slice(rows, fixed)
+    xs = sorted({r[x] for r in sel})
+    ys = sorted({r[y] for r in sel})
+    grid = np.full((len(ys), len(xs)), np.nan)
+    for r in sel:
+        v = r[field]
+        grid[ys.index(r[y]), xs.index(r[x])] = np.nan if v is None else v
+    fig, ax = plt.subplots(figsize=(5.6, 4.4))
+    im = ax.imshow(grid * 100 if field.endswith("_rate") else grid, origin="lower", cmap="viridis", aspect="auto")
+    ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
+    ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+    ax.set_xlabel(x.replace("_", " "))
+    ax.set_ylabel(y.replace("_", " "))
+    for (j, i), v in np.ndenumerate(grid):
+        if np.isfinite(v):
+            ax.text(
+                i,
+                j,
+                f"{100 * v:.1f}" if field.endswith("_rate") else f"{v:.3g}",
+                ha="center",
+                va="center",
+                color="w",
+                fontsize=8,
+            )
+    fig.colorbar(im, ax=ax, label=field.replace("_", " ") + (" (%)" if field.endswith("_rate") else ""))
+    ax.set_title(f"{controller}: " + ", ".join(f"{k}={v}" for k, v in fixed.items() if k != "controller"), fontsize=9)
+    fig.tight_layout()
+    if path is not None:
+        save_figure(fig, path)
+    return fig

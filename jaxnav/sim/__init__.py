@@ -1,0 +1,90 @@
+"""The simulator: configuration, workspaces, observations, robots, controllers, the RK solver, the
+integrator, statuses and episode metrics. Everything here is traced JAX, written for one episode
+and batched with `vmap`.
+"""
+
+from jaxnav.sim._config import (
+    SimConfig as SimConfig,
+    horizon_steps as horizon_steps,
+    obstacle_free_time as obstacle_free_time,
+    saved_instants as saved_instants,
+    trajectory_bytes as trajectory_bytes,
+)
+from jaxnav.sim._controllers import (
+    APFController as APFController,
+    StraightController as StraightController,
+    TeacherController as TeacherController,
+    strong_leaves as strong_leaves,
+)
+from jaxnav.sim._integrate import (
+    RolloutOutput as RolloutOutput,
+    final_episode as final_episode,
+    rollout as rollout,
+    rollout_episode as rollout_episode,
+)
+from jaxnav.sim._metrics import (
+    LYAPUNOV_TOL as LYAPUNOV_TOL,
+    Episodes as Episodes,
+    Summary as Summary,
+    summarize as summarize,
+    wilson_interval as wilson_interval,
+)
+from jaxnav.sim._observe import Observation as Observation, observe as observe
+from jaxnav.sim._robots import (
+    PointMass as PointMass,
+    RPArm as RPArm,
+    Scene as Scene,
+    cartesian_velocity as cartesian_velocity,
+    vector_field as vector_field,
+)
+from jaxnav.sim._solver import EULER as EULER, RK4 as RK4, ButcherTableau as ButcherTableau, rk_step as rk_step
+from jaxnav.sim._status import (
+    Status as Status,
+)
+from jaxnav.sim._workspace import (
+    Workspace as Workspace,
+    WorkspaceConfig as WorkspaceConfig,
+    make_workspaces as make_workspaces,
+    pad_obstacles as pad_obstacles,
+    sample_shares as sample_shares,
+    sample_workspaces as sample_workspaces,
+)
+
+__all__ = [
+    "LYAPUNOV_TOL",
+    "APFController",
+    "ButcherTableau",
+    "EULER",
+    "Episodes",
+    "Observation",
+    "PointMass",
+    "RK4",
+    "RPArm",
+    "RolloutOutput",
+    "Scene",
+    "SimConfig",
+    "Status",
+    "StraightController",
+    "Summary",
+    "TeacherController",
+    "Workspace",
+    "WorkspaceConfig",
+    "cartesian_velocity",
+    "final_episode",
+    "horizon_steps",
+    "make_workspaces",
+    "observe",
+    "obstacle_free_time",
+    "pad_obstacles",
+    "rk_step",
+    "rollout",
+    "rollout_episode",
+    "sample_shares",
+    "sample_workspaces",
+    "saved_instants",
+    "strong_leaves",
+    "summarize",
+    "trajectory_bytes",
+    "vector_field",
+    "wilson_interval",
+]

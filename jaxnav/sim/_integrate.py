@@ -1,0 +1,802 @@
+"""Rollouts: RK4 over episodes with `lax.scan`, statuses, freezing, saving.
+
+The physics, the statuses and the metrics are written for one episode (the
+step below knows one workspace). A batch is simulated by vmapping that step
+with the batch as the *last* (minor, contiguous) axis of every array and
+running the time loop outside the vmap, so that XLA's CPU loops vectorise over
+episodes and the obstacle axis is reduced in one pass. `rollout` and `evaluate`
+(through `final_episode`) share this batched driver; the single-episode
+functions run it on a batch of one.
+
+Each step reuses the derivative at the new state as the first RK4 stage of the
+next step (the same call also gives the statuses), so a step costs four
+controller calls, not five. An episode that ends is frozen: its state no longer
+changes and its metrics stop accumulating.
+
+How the hot loop is kept fast on XLA CPU (each measured, see
+`jaxnav.bench`):
+
+- a two-component state is carried as one complex number, so each RK stage is
+  computed by one fused loop rather than once per component;
+- every RK stage derivative is materialised (divided by a traced 1.0, which
+  XLA treats as an expensive op it must not re-compute inside the obstacle
+  reduction; bit-exact, gradient-neutral);
+- the nearest obstacle is one variadic reduction (`jaxnav.sim._observe.nearest`);
+- `sin`/`cos`/`atan2` are the polynomials of `jaxnav._fast.fastmath` in float32;
+- large batches are cut into chunks that keep the obstacle arrays in cache;
+- at top level the time loop is unrolled twice (`UNROLL`: fewer loop iterations
+  and buffer hand-overs; 1.1-1.3x, same bits).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.custom_batching import custom_vmap
+
+from jaxnav._checks import check_dtype, check_memory, is_traced
+from jaxnav._errors import JaxnavError
+from jaxnav.sim._config import SimConfig, obstacle_free_time, saved_instants, trajectory_bytes
+from jaxnav.sim._observe import clearance_offset
+from jaxnav.sim._robots import Aux, PointMass, Scene, vector_field
+from jaxnav.sim._solver import RK4, rk_step
+from jaxnav.sim._status import Status
+from jaxnav.sim._workspace import Workspace, validate_geometry
+
+
+class Carry(NamedTuple):
+    """The state of one episode between steps (no batch axis)."""
+
+    z: jax.Array  # packed state (complex scalar for a two-component state)
+    k1: jax.Array  # packed f(state)
+    d: jax.Array  # [] distance to the target centre at the state
+    eps: jax.Array  # [] turn angle at the state
+    status: jax.Array  # [] int32; TIMEOUT while running
+    t_end: jax.Array  # [] time of the ending event
+    path: jax.Array  # [] path length so far
+    min_clear: jax.Array  # [] smallest R so far
+    max_eps: jax.Array  # [] largest |eps| so far
+    max_rise: jax.Array  # [] largest rise of L between steps, relative to L(0)
+
+
+class RolloutOutput(NamedTuple):
+    """Result of `rollout` for a batch of `B` episodes saved at `S` instants.
+
+    Attributes:
+        positions: `[B, S, 2]` controlled point (gripper) every `save_every` steps,
+            start included; with `save_every = 0`, `S = 2` (start and end).
+        eps: `[B, S]` turn angle at the saved instants, radians.
+        joints: `[B, S, 2]` `(r, psi)` for the arm, None for the point mass.
+        times: `[S]` times of the saved instants.
+        status: `[B]` int32, values of `Status`.
+        time: `[B]` time of the ending event (entry into the target, interpolated
+            within the step, for REACHED; the horizon for TIMEOUT).
+        path_length: `[B]` length of the path up to the end (to the target boundary for REACHED).
+        min_clearance: `[B]` smallest clearance `R` over the episode.
+        final_distance: `[B]` distance to the target centre at the end.
+        max_abs_eps: `[B]` largest `|eps|`.
+        max_lyapunov_rise: `[B]` largest rise of `L = v^2/2` between consecutive
+            steps, divided by `L(0)` (<= 0 when L never rises).
+        d0: `[B]` initial distance to the target centre.
+        t_star: `[B]` obstacle-free time to the target disk, `d0 (d0 - rT) / (|v0| rT)`.
+    """
+
+    positions: jax.Array
+    eps: jax.Array
+    joints: jax.Array | None
+    times: jax.Array
+    status: jax.Array
+    time: jax.Array
+    path_length: jax.Array
+    min_clearance: jax.Array
+    final_distance: jax.Array
+    max_abs_eps: jax.Array
+    max_lyapunov_rise: jax.Array
+    d0: jax.Array
+    t_star: jax.Array
+
+
+# ------------------------------------------------------------------ packing
+
+
+def _pack(y):
+    """A `[2]` real state as one complex scalar; any other state pytree is kept."""
+    if _TUNING["pack"] and isinstance(y, jax.Array) and y.shape == (2,) and jnp.issubdtype(y.dtype, jnp.floating):
+        return jax.lax.complex(y[0], y[1])
+    return y
+
+
+def _unpack(z):
+    if isinstance(z, jax.Array) and z.shape == () and jnp.issubdtype(z.dtype, jnp.complexfloating):
+        return jnp.stack([jnp.real(z), jnp.imag(z)])
+    return z
+
+
+# Private switches of the hot loop, for `jaxnav.bench`'s ablations; not an API.
+_TUNING = dict(store="cond", pack=True, devices="auto")
+
+# Per-computation XLA options of the top-level jitted entry points (no global flags
+# are set; other backends ignore CPU options), each measured with `jaxnav.bench`:
+# - 512-bit vectors where the CPU has them (AVX-512): 1.5-2x on the simulation loop;
+# - region-based copy insertion: without it XLA copies carry buffers of the time loop
+#   every step (memmove was 6 % of a profile); 1.2-1.3x, bit-identical results.
+# RK4 steps per iteration of the time loop in the top-level entry points (`rollout` on
+# concrete arrays, `final_batch`): 1.1-1.3x, same bits. Not under users' jit or grad:
+# inside checkpointed blocks unrolling made the backward pass slower and its compilation
+# several times longer (measured).
+UNROLL = 2
+# Below this many episodes a rollout's run time is small against its compilation, which
+# unrolling lengthens by about half, so small batches (figures, single scenarios) are
+# not unrolled.
+UNROLL_MIN_BATCH = 256
+
+COMPILER_OPTIONS = {
+    "xla_cpu_prefer_vector_width": 512,
+    "xla_cpu_copy_insertion_use_region_analysis": True,
+}
+
+
+def _one(cfg: SimConfig, dtype):
+    """A traced 1.0 (`dt / dt`), with no gradient of its own."""
+    dt = jnp.asarray(cfg.dt, dtype)
+    return jax.lax.stop_gradient(dt / dt)
+
+
+def _store(x, one):
+    """The identity on `x`, which XLA CPU must compute once and store.
+
+    XLA CPU re-computes a cheap producer inside every consumer it fuses into, and
+    the obstacle reduction of the next RK stage reads the stage derivative once per
+    obstacle: left alone, the whole observation and controller would be evaluated
+    K times per stage. A value passed through a `lax.cond` is materialised. The
+    predicate is always true (`one` is 1.0, or NaN for a NaN `dt`); the other
+    branch differs so that XLA cannot merge the two and drop the conditional. The
+    gradient passes through unchanged.
+    """
+    mode = _TUNING["store"]
+    if mode == "none":
+        return x
+    if mode == "divide":  # a division by a traced 1.0 also works, at the price of a (complex) division
+        return jax.tree.map(lambda a: a / one.astype(a.dtype), x)
+    return jax.lax.cond(~(one < 0), lambda t: t, lambda t: jax.tree.map(jnp.negative, t), x)
+
+
+def _stored_real(a, one):
+    """A real scalar (per episode) computed once: divided by a traced 1.0, bit-exact."""
+    return a / one.astype(a.dtype) if _TUNING["store"] != "none" else a
+
+
+# ------------------------------------------------------------------ one episode
+
+
+def _components(x):
+    """The entries of a small vector as scalars (elementwise code fuses better than reductions)."""
+    x = jnp.asarray(x)
+    return [x] if x.ndim == 0 else [x[i] for i in range(x.shape[0])] if x.ndim == 1 and x.shape[0] <= 4 else None
+
+
+def _all(pred, *xs):
+    """`all(pred(x))` over the entries of the arrays `xs`, unrolled for small vectors."""
+    out = jnp.ones((), bool)
+    for x in xs:
+        parts = _components(x)
+        if parts is None:
+            out = out & jnp.all(pred(x))
+        else:
+            for p in parts:
+                out = out & pred(p)
+    return out
+
+
+def _status_of(robot, y, k1, aux: Aux, scene: Scene, target_radius):
+    """Status implied by a state: the first of NUMERICAL, COLLIDED, OUT_OF_BOUNDS,
+    JOINT_LIMIT, REACHED that holds, else TIMEOUT (still running)."""
+    finite = _all(jnp.isfinite, *jax.tree.leaves(y), *jax.tree.leaves(k1), aux.R)
+    rt = scene.robot_radius
+    inside = [(p - rt >= 0) & (p + rt <= w) for p, w in zip(_components(aux.pos), _components(scene.size))]
+    oob = ~(inside[0] & inside[1])
+    s = jnp.int32(Status.TIMEOUT)
+    s = jnp.where(aux.d <= target_radius, jnp.int32(Status.REACHED), s)
+    s = jnp.where(robot.limit_violated(y), jnp.int32(Status.JOINT_LIMIT), s)
+    s = jnp.where(oob, jnp.int32(Status.OUT_OF_BOUNDS), s)
+    s = jnp.where(aux.R < 0, jnp.int32(Status.COLLIDED), s)
+    return jnp.where(finite, s, jnp.int32(Status.NUMERICAL))
+
+
+def _scene(ws1, cfg: SimConfig, robot) -> Scene:
+    start, target, centers, radii, mask, size = ws1
+    dtype = start.dtype
+    centers, radii, mask = robot.obstacles(centers, radii, mask)
+    rt = jnp.asarray(cfg.robot_radius, dtype)
+    d0 = jnp.linalg.norm(target - start)
+    v0 = jnp.asarray(cfg.v0, dtype)
+    return Scene(
+        target=target,
+        centers=centers,
+        radii=radii,
+        mask=mask,
+        size=size,
+        v0=v0,
+        d0=d0,
+        d_max=jnp.asarray(cfg.d_max, dtype),
+        robot_radius=rt,
+        offset=clearance_offset(radii, mask, rt),
+        speed=jnp.abs(v0) / (d0 * d0),
+        inv_d0=1.0 / d0,
+        walls=size if cfg.walls else None,
+    )
+
+
+def _packed_field(robot, controller, scene: Scene, one):
+    f = vector_field(robot, controller, scene)
+
+    def fz(z):
+        k, aux = f(_unpack(z))
+        return _store(_pack(k), one), aux
+
+    return fz
+
+
+class EpisodeDynamics(NamedTuple):
+    """One episode's dynamics exactly as the rollout integrates them (no batch axis).
+
+    The state is packed (`pack`/`unpack`: a point-mass position is one complex
+    scalar) and every stage derivative is stored once, so XLA does not recompute
+    the observation and controller once per obstacle and stage.
+    """
+
+    scene: Scene
+    z0: object  # packed initial state
+    field: object  # z -> (dz, Aux): the vector field and its by-products at z
+    step: object  # (z, k1) -> z1: one RK4 step of `cfg.dt`, `k1 = field(z)[0]`
+    unpack: object  # z -> the robot state pytree
+
+
+def episode_dynamics(ws1, controller, cfg: SimConfig, robot) -> EpisodeDynamics:
+    """The scene, packed vector field and RK4 step of one workspace (no batch axis).
+
+    For code that integrates episodes its own way (fine-tuning losses, diagnostics)
+    with the rollout's arithmetic and speed.
+    """
+    scene = _scene(ws1, cfg, robot)
+    one = _one(cfg, scene.d0.dtype)
+    fz = _packed_field(robot, controller, scene, one)
+    dt = jnp.asarray(cfg.dt, scene.d0.dtype)
+
+    def step(z, k1):
+        return _store(rk_step(RK4, lambda s: fz(s)[0], z, dt, k1), one)
+
+    return EpisodeDynamics(scene, _pack(robot.init_state(ws1[0])), fz, step, _unpack)
+
+
+def _episode_init(ws1, controller, cfg: SimConfig, robot):
+    """Scene and initial carry for one workspace (no batch axis)."""
+    scene = _scene(ws1, cfg, robot)
+    one = _one(cfg, scene.d0.dtype)
+    fz = _packed_field(robot, controller, scene, one)
+    y0 = robot.init_state(ws1[0])
+    z0 = _pack(y0)
+    k1, aux = fz(z0)
+    status = _status_of(robot, y0, _unpack(k1), aux, scene, cfg.target_radius)
+    zero = jnp.zeros((), scene.d0.dtype)
+    carry = Carry(
+        z=z0,
+        k1=k1,
+        d=aux.d,
+        eps=aux.eps,
+        status=status,
+        t_end=zero,
+        path=zero,
+        min_clear=aux.R,
+        max_eps=jnp.abs(aux.eps),
+        max_rise=jnp.full((), -jnp.inf, zero.dtype),
+    )
+    return scene, carry
+
+
+def _episode_step(c: Carry, i, scene: Scene, controller, cfg: SimConfig, robot) -> Carry:
+    """One RK4 step of one episode; `i` is the number of steps taken before it."""
+    dtype = scene.d0.dtype
+    dt = jnp.asarray(cfg.dt, dtype)
+    rT = jnp.asarray(cfg.target_radius, dtype)
+    one = _one(cfg, dtype)
+    fz = _packed_field(robot, controller, scene, one)
+    running = c.status == Status.TIMEOUT
+    z1 = _store(rk_step(RK4, lambda z: fz(z)[0], c.z, dt, c.k1), one)
+    k1n, auxn = fz(z1)
+    # Computed once and stored: every carry update below reads them.
+    auxn = auxn._replace(d=_stored_real(auxn.d, one))
+    y1 = _unpack(z1)
+    new = _status_of(robot, y1, _unpack(k1n), auxn, scene, rT)
+    new = _stored_real(new.astype(dtype), one).astype(jnp.int32)
+    ended = new != Status.TIMEOUT
+    # Fraction of the step at which the target boundary was crossed (d is monotone
+    # within a step for |eps| <= pi/2); 1 for every other ending.
+    frac = jnp.where(new == Status.REACHED, (c.d - rT) / (c.d - auxn.d), 1.0)
+    frac = jnp.clip(jnp.where(jnp.isfinite(frac), frac, 1.0), 0.0, 1.0)
+    pos0 = robot.position(_unpack(c.z))
+    sq = (auxn.pos[0] - pos0[0]) ** 2 + (auxn.pos[1] - pos0[1]) ** 2
+    seg = jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)  # NaN-free gradient at 0
+    t = jnp.asarray(i, dtype) * dt
+    inv_d0 = scene.inv_d0 if scene.inv_d0 is not None else 1.0 / scene.d0
+    rise = (auxn.d * inv_d0) ** 4 - (c.d * inv_d0) ** 4
+    ok = new != Status.NUMERICAL
+    adv = running & ok  # a non-finite state is never stored
+
+    def keep(a, b):
+        return jax.tree.map(lambda x, z: jnp.where(adv, x, z), a, b)
+
+    return Carry(
+        z=keep(z1, c.z),
+        k1=keep(k1n, c.k1),
+        d=keep(auxn.d, c.d),
+        eps=keep(auxn.eps, c.eps),
+        status=jnp.where(running, new, c.status),
+        t_end=jnp.where(running & ended, t + frac * dt, c.t_end),
+        path=jnp.where(adv, c.path + frac * seg, c.path),
+        min_clear=jnp.where(adv, jnp.minimum(c.min_clear, auxn.R), c.min_clear),
+        max_eps=jnp.where(running, jnp.maximum(c.max_eps, jnp.abs(c.eps)), c.max_eps),
+        max_rise=jnp.where(adv, jnp.maximum(c.max_rise, rise), c.max_rise),
+    )
+
+
+def _episode_saved(c: Carry, robot):
+    y = _unpack(c.z)
+    return robot.position(y), c.eps, robot.joints(y)
+
+
+def _episode_finish(c: Carry, scene: Scene, cfg: SimConfig) -> dict:
+    dtype = scene.d0.dtype
+    t_horizon = jnp.asarray(cfg.steps, dtype) * jnp.asarray(cfg.dt, dtype)
+    return dict(
+        status=c.status,
+        time=jnp.where(c.status == Status.TIMEOUT, t_horizon, c.t_end),
+        path_length=c.path,
+        min_clearance=c.min_clear,
+        final_distance=c.d,
+        max_abs_eps=c.max_eps,
+        max_lyapunov_rise=c.max_rise,
+        d0=scene.d0,
+        t_star=obstacle_free_time(scene.d0, scene.v0, jnp.asarray(cfg.target_radius, dtype)),
+    )
+
+
+# ------------------------------------------------------------------ batched driver
+
+# Episodes per chunk: the obstacle arrays of a chunk (3 K floats per episode) should
+# stay in the 2 MiB L2 cache of these CPUs while the four RK stages read them.
+CACHE_BYTES = 1 << 20
+MIN_CHUNK = 1024
+MAX_CHUNK = 16384
+
+
+def chunk_size(batch: int, k: int, itemsize: int = 4) -> int:
+    """Episodes simulated together: all of them, or a cache-sized power of two."""
+    target = CACHE_BYTES // max(1, 3 * k * itemsize)
+    size = 1 << max(0, int(math.floor(math.log2(max(1, target)))))
+    size = min(MAX_CHUNK, max(MIN_CHUNK, size))
+    return batch if batch <= size else size
+
+
+def _minor(x):
+    return jnp.moveaxis(x, 0, -1)
+
+
+def _major(x):
+    return jnp.moveaxis(x, -1, 0)
+
+
+def _axes_minor(tree, batched):
+    """Moves the leading batch axis of batched leaves last; in_axes tree for vmap."""
+    moved = jax.tree.map(lambda x, b: _minor(x) if b else x, tree, batched)
+    axes = jax.tree.map(lambda b: -1 if b else None, batched)
+    return moved, axes
+
+
+def _scan_steps(step, carry, i0, n: int, remat, unroll: int = 1):
+    """`n` steps from step index `i0`; remat: False, True (checkpoint blocks of
+    about sqrt(n) steps, nested) or an int block size; `unroll`: steps per loop
+    iteration without remat."""
+    if n == 0:
+        return carry
+
+    def one(c, i):
+        return step(c, i), None
+
+    unroll = 1 if remat else max(1, min(n, int(unroll)))
+
+    def plain(c, i_start, m):
+        c, _ = jax.lax.scan(one, c, i_start + jnp.arange(m, dtype=jnp.int32), unroll=min(m, unroll))
+        return c
+
+    if not remat:
+        return plain(carry, i0, n)
+    block = max(1, int(round(math.sqrt(n)))) if remat is True else max(1, min(int(remat), n))
+    n_blocks, rest = divmod(n, block)
+
+    @partial(jax.checkpoint, prevent_cse=False)
+    def run_block(c, i_start):
+        return plain(c, i_start, block)
+
+    def outer(c, b):
+        return run_block(c, i0 + b * block), None
+
+    carry, _ = jax.lax.scan(outer, carry, jnp.arange(n_blocks, dtype=jnp.int32))
+    if rest:
+        carry = jax.checkpoint(lambda c: plain(c, i0 + n_blocks * block, rest), prevent_cse=False)(carry)
+    return carry
+
+
+def _simulate_chunk(wsT, controller, cfg: SimConfig, robot, axes, *, trajectory: bool, remat, block: int, unroll: int):
+    """Runs one chunk whose arrays have the batch as their last axis."""
+    ws_axes, ctl_axes, cfg_axes, robot_axes = axes
+
+    init = jax.vmap(_episode_init, in_axes=(ws_axes, ctl_axes, cfg_axes, robot_axes), out_axes=-1)
+    scene, carry = init(wsT, controller, cfg, robot)
+    step_b = jax.vmap(_episode_step, in_axes=(-1, None, -1, ctl_axes, cfg_axes, robot_axes), out_axes=-1)
+
+    def step(c, i):
+        return step_b(c, i, scene, controller, cfg, robot)
+
+    finish = jax.vmap(_episode_finish, in_axes=(-1, -1, cfg_axes), out_axes=0)
+    if trajectory:
+        every = cfg.save_every or cfg.steps
+        saved_b = jax.vmap(_episode_saved, in_axes=(-1, robot_axes), out_axes=0)
+
+        def save_block(c, b):
+            c = _scan_steps(step, c, b * every, every, remat, unroll)
+            return c, saved_b(c, robot)
+
+        first = saved_b(carry, robot)
+        carry, saved = jax.lax.scan(save_block, carry, jnp.arange(cfg.steps // every, dtype=jnp.int32))
+        # saved leaves: [S - 1, B, ...] -> with the start: [B, S, ...]
+        saved = jax.tree.map(lambda a, s: jnp.moveaxis(jnp.concatenate([a[None], s]), 0, 1), first, saved)
+        out = finish(carry, scene, cfg)
+        out.update(positions=saved[0], eps=saved[1], joints=saved[2])
+        return out
+
+    blk = max(1, min(int(block), cfg.steps))
+    n_blocks, rest = divmod(cfg.steps, blk)
+
+    def cond(state):
+        b, c = state
+        return (b < n_blocks) & jnp.any(c.status == Status.TIMEOUT)
+
+    def body(state):
+        b, c = state
+        return b + 1, _scan_steps(step, c, b * blk, blk, False, unroll)
+
+    _, carry = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry))
+    if rest:
+        carry = _scan_steps(step, carry, n_blocks * blk, rest, False, unroll)
+    return finish(carry, scene, cfg)
+
+
+def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block: int) -> dict:
+    """Runs a queue of episodes (batch axis first) in `slots` lanes, to their ends.
+
+    A lane whose episode has ended takes the next episode of the queue at the next
+    block boundary, so a long episode keeps one lane busy instead of holding back a
+    whole chunk. Each episode is initialised, stepped and finished by the same
+    per-episode functions as in `_simulate_chunk`, with its own step count: the
+    statuses are those of `_simulate_chunk`, and the real-valued results agree to
+    float32 round-off (XLA compiles the same formulas in another context).
+    """
+    q = ws[0].shape[0]
+    s = max(1, min(int(slots), q))
+    wsT = tuple(_minor(x) for x in ws)
+    ws_axes = tuple(-1 for _ in ws)
+    init = jax.vmap(_episode_init, in_axes=(ws_axes, None, None, None), out_axes=-1)
+    step_b = jax.vmap(_episode_step, in_axes=(-1, -1, -1, None, None, None), out_axes=-1)
+    finish = jax.vmap(_episode_finish, in_axes=(-1, -1, None), out_axes=0)
+    blk = max(1, min(int(block), cfg.steps))
+    # Episodes start at block boundaries, so only a horizon that is not a multiple of the
+    # block needs a per-step check that stops an episode at `cfg.steps`.
+    ragged = cfg.steps % blk != 0
+
+    # Every entry's scene and first carry, computed as in `_simulate_chunk`; lanes copy theirs.
+    queue = init(wsT, controller, cfg, robot)
+
+    def load(idx):  # the scenes and carries of entries `idx` (`q`: none, entry 0 made idle by the caller)
+        return jax.tree.map(lambda x: jnp.take(x, jnp.minimum(idx, q - 1), axis=-1), queue)
+
+    def select(pred, a, b):
+        return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+    idx = jnp.arange(s, dtype=jnp.int32)
+    scene, carry = load(idx)
+    shapes = jax.eval_shape(lambda sc, c: finish(c, sc, cfg), scene, carry)
+    out = {k: jnp.zeros((q,) + a.shape[1:], a.dtype) for k, a in shapes.items()}
+
+    def body(state):
+        idx, i, scene, c, nxt, out = state
+
+        def step(c, j):
+            c1 = step_b(c, i + j, scene, controller, cfg, robot)
+            return select(i + j < cfg.steps, c1, c) if ragged else c1
+
+        c = _scan_steps(step, c, 0, blk, False)
+        i = i + blk
+        ended = (c.status != Status.TIMEOUT) | (i >= cfg.steps)
+        res = finish(c, scene, cfg)
+        dest = jnp.where(ended & (idx < q), idx, q)  # `q`: out of range, dropped
+        out = {k: v.at[dest].set(res[k], mode="drop") for k, v in out.items()}
+        # Ended lanes (idle ones included) take the next entries of the queue, in lane order.
+        rank = jnp.cumsum(ended, dtype=jnp.int32) - 1
+        idx = jnp.where(ended, jnp.minimum(nxt + rank, q), idx)
+        nxt = jnp.minimum(nxt + jnp.sum(ended, dtype=jnp.int32), q)  # int32 under x64 too
+        fresh_scene, fresh = load(idx)
+        scene, c = select(ended, fresh_scene, scene), select(ended, fresh, c)
+        c = c._replace(status=jnp.where(idx < q, c.status, jnp.int32(Status.REACHED)))  # idle lanes stay frozen
+        return idx, jnp.where(ended, 0, i), scene, c, nxt, out
+
+    state = (idx, jnp.zeros((s,), jnp.int32), scene, carry, jnp.int32(s), out)
+    *_, out = jax.lax.while_loop(lambda st: jnp.any(st[0] < q), body, state)
+    return out
+
+
+def _pad_batch(tree, flags, size: int):
+    """Pads batched leaves (batch axis first) to `size` rows by repeating row 0."""
+
+    def pad(x, f):
+        if not f or x.shape[0] == size:
+            return x
+        return jnp.concatenate([x, jnp.repeat(x[:1], size - x.shape[0], axis=0)])
+
+    return jax.tree.map(pad, tree, flags)
+
+
+def _simulate_local(
+    args, flags, *, trajectory: bool, remat, block: int, chunk: int | None, unroll: int, slots: int | None = None
+) -> dict:
+    """`simulate` on one device: chunks of the batch, run one after the other, or lanes refilled."""
+    ws, controller, cfg, robot = args
+    if slots is not None:
+        return _simulate_refill(ws, controller, cfg, robot, slots=slots, block=block)
+    b = ws[0].shape[0]
+    k = ws[3].shape[1] + (0 if isinstance(robot, PointMass) else 1)
+    size = chunk_size(b, k, jnp.dtype(ws[0].dtype).itemsize) if chunk is None else max(1, min(int(chunk), b))
+    moved, axes = _axes_minor(args, flags)
+    run = partial(_simulate_chunk, axes=axes, trajectory=trajectory, remat=remat, block=block, unroll=unroll)
+    if size >= b:
+        return run(*moved)
+    n_chunks = -(-b // size)
+    moved, axes = _axes_minor(_pad_batch(args, flags, n_chunks * size), flags)
+
+    def split(x, f):  # [..., n_chunks * size] -> [n_chunks, ..., size]
+        return jnp.moveaxis(x.reshape(x.shape[:-1] + (n_chunks, size)), -2, 0) if f else jnp.zeros((n_chunks,))
+
+    parts = jax.tree.map(split, moved, flags)
+
+    def one_chunk(part):
+        return run(*jax.tree.map(lambda p, m, f: p if f else m, part, moved, flags))
+
+    stacked = jax.lax.map(one_chunk, parts)
+    return jax.tree.map(lambda a: a.reshape((n_chunks * size,) + a.shape[2:])[:b], stacked)
+
+
+def _devices_for(b: int) -> list:
+    """Local devices to split a batch over: all of them, at top level; one inside shard_map."""
+    if _TUNING["devices"] == 1 or b < 2:
+        return []
+    if jax.sharding.get_abstract_mesh().manual_axes:  # already inside a shard_map
+        return []
+    devices = jax.local_devices()
+    return devices if len(devices) > 1 else []
+
+
+def simulate(
+    ws,
+    controller,
+    cfg: SimConfig,
+    robot=None,
+    *,
+    trajectory: bool,
+    remat=False,
+    block: int = 64,
+    batched=None,
+    chunk: int | None = None,
+    unroll: int = 1,
+    slots: int | None = None,
+) -> dict:
+    """The batched driver behind `rollout`, `evaluate` and the single-episode functions.
+
+    With several local devices (several GPUs, or CPU devices from
+    `jax.config.update("jax_num_cpu_devices", n)`), the batch is split over them
+    with `shard_map`: each device simulates its share independently.
+
+    Args:
+        ws: the six workspace arrays with a leading batch axis `B`.
+        controller, cfg, robot: as for `rollout`; their leaves may also carry the
+            leading batch axis where `batched` says so.
+        trajectory: keep the saved instants and run every step (`rollout`);
+            otherwise stop once every episode of a chunk has ended (`evaluate`).
+        remat: rematerialisation of the steps in the backward pass (see `rollout`).
+        block: steps between early-exit checks when `trajectory` is False.
+        batched: optional pytree of bools `(ws, controller, cfg, robot)`; default:
+            only the workspace arrays are batched.
+        chunk: episodes per chunk and device (default `chunk_size(B, K)`).
+        unroll: RK4 steps per iteration of the time loop where it is not rematerialised
+            (same results; the top-level entry points use `UNROLL`).
+        slots: without `trajectory` and with only the workspaces batched: run the
+            batch as a queue in this many lanes, each lane taking the next episode
+            once its own has ended (see `_simulate_refill`).
+
+    Returns:
+        A dict of per-episode arrays with the leading batch axis (the fields of
+        `RolloutOutput` but `times`).
+    """
+    robot = PointMass() if robot is None else robot
+    ws = tuple(ws)
+    args = (ws, controller, cfg, robot)
+    if batched is None:
+        batched = (tuple(True for _ in ws),) + tuple(jax.tree.map(lambda _: False, a) for a in args[1:])
+    if slots is not None and (trajectory or any(jax.tree.leaves(batched[1:]))):
+        raise JaxnavError("slots: only for runs without trajectory whose batch is the workspaces alone")
+    local = partial(
+        _simulate_local,
+        flags=batched,
+        trajectory=trajectory,
+        remat=remat,
+        block=block,
+        chunk=chunk,
+        unroll=unroll,
+        slots=slots,
+    )
+    b = ws[0].shape[0]
+    devices = _devices_for(b)
+    if not devices:
+        return local(args)
+    n = len(devices)
+    size = -(-b // n) * n
+    mesh = jax.sharding.Mesh(np.array(devices), ("jaxnav_batch",))
+    specs = jax.tree.map(
+        lambda f: jax.sharding.PartitionSpec("jaxnav_batch") if f else jax.sharding.PartitionSpec(), batched
+    )
+    sharded = jax.shard_map(
+        local, mesh=mesh, in_specs=(specs,), out_specs=jax.sharding.PartitionSpec("jaxnav_batch"), check_vma=False
+    )
+    out = sharded(_pad_batch(args, batched, size))
+    return jax.tree.map(lambda a: a[:b], out)
+
+
+# ------------------------------------------------------------------ public functions
+
+
+def rollout_episode(ws1, controller, cfg: SimConfig, robot=None, *, remat=False):
+    """One episode with saved trajectory; `rollout` for a batch of one.
+
+    Args:
+        ws1: the six arrays of one workspace, no batch axis: start `[2]`, target `[2]`,
+            centers `[K, 2]`, radii `[K]`, mask `[K]`, size `[2]`.
+        controller: a controller pytree (`eps = controller(obs)`).
+        cfg: `SimConfig`; `steps` and `save_every` are static.
+        robot: `PointMass()` (default) or `RPArm(...)`.
+        remat: rematerialisation in the backward pass (see `rollout`).
+
+    Returns:
+        A dict of the per-episode fields of `RolloutOutput` (no batch axis).
+    """
+    out = simulate(tuple(jnp.asarray(a)[None] for a in ws1), controller, cfg, robot, trajectory=True, remat=remat)
+    return jax.tree.map(lambda a: a[0], out)
+
+
+def _final_single(ws1, controller, cfg, robot, block):
+    out = simulate(tuple(a[None] for a in ws1), controller, cfg, robot, trajectory=False, block=block)
+    return jax.tree.map(lambda a: a[0], out)
+
+
+def final_episode(ws1, controller, cfg: SimConfig, robot=None, *, block: int = 64):
+    """One episode without trajectory, stopping early once it has ended.
+
+    A `while_loop` over blocks of `block` steps. Under `vmap` (as in `evaluate`)
+    it runs the batched driver directly (a `custom_vmap` rule): the episodes are
+    simulated together, batch as the minor axis, until every episode of a
+    chunk has ended, which gives the same bits as the full scan since ended
+    episodes are frozen. Not reverse-differentiable (use `rollout_episode`
+    for gradients).
+    """
+    robot = PointMass() if robot is None else robot
+    ws1 = tuple(jnp.asarray(a) for a in ws1)
+
+    @custom_vmap
+    def run(ws1, controller, cfg, robot):
+        return _final_single(ws1, controller, cfg, robot, block)
+
+    @run.def_vmap
+    def run_batched(axis_size, in_batched, ws1, controller, cfg, robot):
+        # Arguments arrive with the batch axis first where `in_batched` says so; the
+        # workspace arrays are all given one (broadcast if needed).
+        ws_b = tuple(x if f else jnp.broadcast_to(x, (axis_size,) + x.shape) for x, f in zip(ws1, in_batched[0]))
+        flags = (tuple(True for _ in ws_b),) + tuple(in_batched[1:])
+        out = simulate(ws_b, controller, cfg, robot, trajectory=False, block=block, batched=flags)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return run(ws1, controller, cfg, robot)
+
+
+def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
+    """Host-side validation shared by `rollout` and `evaluate`; a no-op under tracing."""
+    if not isinstance(ws, Workspace):
+        raise JaxnavError(f"ws: expected a jaxnav.Workspace, got {type(ws).__name__}")
+    if not isinstance(cfg, SimConfig):
+        raise JaxnavError(f"cfg: expected a jaxnav.SimConfig, got {type(cfg).__name__}")
+    check_dtype(ws.start.dtype, "ws.start")
+    cfg.validate()
+    if is_traced((ws, cfg)):
+        return
+    b, k = ws.radii.shape
+    shapes = dict(start=(b, 2), target=(b, 2), centers=(b, k, 2), radii=(b, k), mask=(b, k), size=(b, 2))
+    for name, shape in shapes.items():
+        if tuple(getattr(ws, name).shape) != shape:
+            raise JaxnavError(f"{name}: expected shape {list(shape)}, got {list(getattr(ws, name).shape)}")
+    if np.ndim(cfg.robot_radius) == 0 and np.ndim(cfg.target_radius) == 0:
+        validate_geometry(ws, robot_radius=float(cfg.robot_radius), target_radius=float(cfg.target_radius))
+    if robot is not None and hasattr(robot, "validate"):
+        robot.validate(ws, cfg)
+
+
+def _rollout_impl(ws, controller, cfg, robot, remat=False, unroll=1):
+    return simulate(tuple(ws), controller, cfg, robot, trajectory=True, remat=remat, unroll=unroll)
+
+
+# Two jits of the same function: the plain one nests inside users' jit and grad (where
+# compiler options do not apply); the other, for calls on concrete arrays, carries
+# COMPILER_OPTIONS.
+_rollout_batch = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"))
+_rollout_top = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"), compiler_options=COMPILER_OPTIONS)
+
+
+@partial(jax.jit, static_argnames=("block",), compiler_options=COMPILER_OPTIONS)
+def final_batch(ws: tuple, controller, cfg: SimConfig, robot=None, block: int = 64) -> dict:
+    """`vmap(final_episode)` over a batch, jit-compiled with `COMPILER_OPTIONS`.
+
+    The per-episode arrays of `evaluate` for one chunk: every episode run to its
+    end (early exit per chunk), no trajectory.
+    """
+    return simulate(tuple(ws), controller, cfg, robot, trajectory=False, block=block, unroll=UNROLL)
+
+
+def rollout(ws: Workspace, controller, cfg: SimConfig, robot=None, *, remat=False) -> RolloutOutput:
+    """Simulates a batch of episodes and keeps their trajectories.
+
+    Jit-compiled once per shape, controller type and static settings: changing the
+    workspaces, `dt`, `v0`, `d_max`, radii or controller parameters reuses the
+    compilation. Differentiable with respect to every float leaf.
+
+    Args:
+        ws: a `Workspace` batch (`B` episodes, `K` obstacle slots).
+        controller: `TeacherController()`, `APFController()`, `MLPController(...)`, ...
+        cfg: a `SimConfig`.
+        robot: None or `PointMass()` for the point mass, `RPArm(...)` for the arm.
+        remat: rematerialisation for reverse-mode gradients (`jax.checkpoint`):
+            False keeps every step's intermediates; True checkpoints blocks of
+            about `sqrt(n)` steps (n = `save_every`, or `steps` if 0), so only the
+            block boundaries are stored and each block is recomputed once in the
+            backward pass; an int sets the block size (1: every step).
+
+    Returns:
+        A `RolloutOutput`; `positions` is `[B, steps // save_every + 1, 2]`.
+    """
+    robot = PointMass() if robot is None else robot
+    check_inputs(ws, cfg, robot)
+    if not is_traced((ws, cfg)):
+        check_memory(
+            trajectory_bytes(ws.batch_size, cfg, not isinstance(robot, PointMass), jnp.dtype(ws.start.dtype).itemsize),
+            f"rollout: {ws.batch_size:,} episodes x {saved_instants(cfg):,} saved instants",
+            "save fewer instants (a larger save_every), or use evaluate, which keeps no trajectory",
+        )
+    remat = remat if isinstance(remat, bool) else int(remat)
+    if is_traced((ws, controller, cfg, robot)):
+        out = _rollout_batch(ws, controller, cfg, robot, remat=remat)
+    else:
+        unroll = UNROLL if ws.batch_size >= UNROLL_MIN_BATCH else 1
+        out = _rollout_top(ws, controller, cfg, robot, remat=remat, unroll=unroll)
+    every = cfg.save_every or cfg.steps
+    times = jnp.arange(saved_instants(cfg), dtype=ws.start.dtype) * every * jnp.asarray(cfg.dt, ws.start.dtype)
+    return RolloutOutput(times=times, **out)

@@ -1,0 +1,256 @@
+"""What the controller sees: the target and the nearest obstacle.
+
+Everything here is written for one robot position (no batch axis). Angles are
+kept as unit vectors; the paper's raw angles `theta` and `phi` are properties
+that compute `atan2` only when a controller asks for them (with the vectorising
+float32 polynomial of `jaxnav._fast.fastmath`: XLA's own `atan2` is the most
+expensive operation in a step on a CPU).
+
+The nearest obstacle is found by one variadic reduction over the obstacle axis
+that carries the clearance and the centre offset of the best obstacle so far,
+instead of an `argmin` followed by a one-hot gather: XLA fuses it into a
+single pass over the obstacles. Its derivative is defined by `custom_jvp` as
+that of the selected obstacle's entries (what `argmin` plus indexing gives).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav._fast import fastmath as fastmath
+
+# Clearance given to masked obstacle slots; large but far from float32 overflow.
+FAR = 1.0e9
+# Obstacles per nearest-obstacle reduction. XLA's CPU reduction loop vectorises over the
+# batch only while it can unroll the loop over the obstacles: at 18 slots and more it ran
+# scalar, and the teacher rollout fell from 56 to 8 M robot-steps/s (16 against 18 obstacles).
+NEAREST_CHUNK = 16
+
+
+class Observation(NamedTuple):
+    """Features of one robot position.
+
+    Attributes:
+        d: `[]` distance to the target centre.
+        u: `[2]` unit vector towards the target, `(cos theta, sin theta)`.
+        R: `[]` clearance to the nearest (inflated) obstacle, `|o - x| - r - rt`.
+        w: `[2]` unit vector towards the nearest obstacle centre, `(cos phi, sin phi)`.
+        clearance: `[K]` clearance to every obstacle (`FAR` for masked slots); with
+            walls, four more entries, one per wall.
+        away: `[K, 2]` unit vectors from each obstacle centre towards the robot (a
+            wall's inward normal).
+        d_max: `[]` the turning distance of Rule 2.
+    """
+
+    d: jax.Array
+    u: jax.Array
+    R: jax.Array
+    w: jax.Array
+    clearance: jax.Array
+    away: jax.Array
+    d_max: jax.Array
+
+    @property
+    def theta(self) -> jax.Array:
+        """Direction to the target, `atan2(p2 - y, p1 - x)`, in `(-pi, pi]`."""
+        return fastmath.atan2(self.u[1], self.u[0])
+
+    @property
+    def phi(self) -> jax.Array:
+        """Direction to the nearest obstacle centre, in `(-pi, pi]`."""
+        return fastmath.atan2(self.w[1], self.w[0])
+
+    @property
+    def cos_delta(self) -> jax.Array:
+        """`cos(theta - phi)`; positive while the robot heads towards the obstacle."""
+        return self.u[0] * self.w[0] + self.u[1] * self.w[1]
+
+    @property
+    def sin_delta(self) -> jax.Array:
+        """`sin(theta - phi)`; positive when the target lies counter-clockwise of the obstacle."""
+        return self.u[1] * self.w[0] - self.u[0] * self.w[1]
+
+    @property
+    def delta(self) -> jax.Array:
+        """`wrap(theta - phi)` in `(-pi, pi]`."""
+        return fastmath.atan2(self.sin_delta, self.cos_delta)
+
+
+def clearance_offset(radii, mask, robot_radius):
+    """`r_k + rt` for real obstacles and `-FAR` for masked slots: clearance is `min(|o_k - x| - offset_k, FAR)`.
+
+    It does not depend on the position, so the integrator computes it once per episode.
+    """
+    return jnp.where(mask, radii + robot_radius, -FAR)
+
+
+def _pick(a, b):
+    # lax.select rather than jnp.where: a `jnp.where` inside a reducer lowers to a
+    # function call, which StableHLO's unused-result canonicalisation of variadic
+    # reductions mishandles (a compiler crash when R is unused but w is used).
+    keep = a[0] <= b[0]  # the first of equal clearances wins, like argmin
+    return tuple(jax.lax.select(keep, x, y) for x, y in zip(a, b))
+
+
+def _nearest_reduce(clear, ox, oy, with_index: bool):
+    dt = clear.dtype
+    operands = (clear, ox, oy)
+    init = (jnp.array(jnp.inf, dt), jnp.zeros((), dt), jnp.ones((), dt))
+    if with_index:
+        operands += (jax.lax.iota(jnp.int32, clear.shape[0]),)
+        init += (jnp.zeros((), jnp.int32),)
+    return jax.lax.reduce(operands, init, _pick, (0,))
+
+
+@jax.custom_jvp
+def nearest(clear, ox, oy):
+    """The entries of the obstacle with the smallest clearance.
+
+    One variadic reduction over the obstacle axis (XLA fuses it with the
+    computation of its inputs into a single pass), instead of `argmin` and a
+    gather. Its derivative is that of the selected obstacle's entries, as for
+    `argmin` plus indexing.
+
+    Args:
+        clear, ox, oy: `[K]` clearance and centre offset `o - x` of each obstacle.
+
+    Returns:
+        `(R, ox*, oy*)`, scalars of the selected obstacle.
+    """
+    return _nearest_reduce(clear, ox, oy, with_index=False)
+
+
+@nearest.defjvp
+def _nearest_jvp(primals, tangents):
+    *out, k = _nearest_reduce(*primals, with_index=True)
+    onehot = jnp.arange(primals[0].shape[0]) == k
+    dout = [jnp.sum(jnp.where(onehot, t, jnp.zeros_like(t))) for t in tangents]
+    return tuple(out), tuple(dout)
+
+
+class Geometry(NamedTuple):
+    """The position-dependent vectors behind an `Observation` (see `geometry`).
+
+    With walls, the `[K]` arrays carry four more entries after the obstacles, one
+    per wall (left, bottom, right, top): the wall's outward unit normal as the
+    offset (`q = 1`) and `distance - robot_radius` as the clearance.
+    """
+
+    tx: jax.Array  # [] target - x
+    ty: jax.Array
+    ox: jax.Array  # [K] obstacle centre - x (K + 4 with walls)
+    oy: jax.Array
+    q: jax.Array  # [K] squared centre distance
+    raw: jax.Array  # [K] clearance before the FAR cap
+    R: jax.Array  # [] nearest clearance (capped at FAR), walls included when seen
+    wx: jax.Array  # [] centre offset of the nearest obstacle (a wall's normal)
+    wy: jax.Array
+    R_disk: jax.Array  # [] nearest clearance of the disks alone (what COLLIDED is judged on)
+
+
+def wall_entries(pos, size, robot_radius):
+    """The four walls as obstacles: `(clearance, nx, ny)`, each a tuple of four scalars.
+
+    Order: left (`x = 0`), bottom (`y = 0`), right (`x = W`), top (`y = H`). The
+    offset of a wall is its outward unit normal, the direction from the robot to
+    the wall's nearest point.
+    """
+    px, py = pos[0], pos[1]
+    one, zero = jnp.ones((), px.dtype), jnp.zeros((), px.dtype)
+    rt = jnp.asarray(robot_radius, px.dtype)
+    clear = (px - rt, py - rt, size[0] - px - rt, size[1] - py - rt)
+    return clear, (-one, zero, one, zero), (zero, -one, zero, one)
+
+
+def geometry(pos, target, centers, offset, walls=None) -> Geometry:
+    """The obstacle pass of `observe`: offsets, distances and the nearest obstacle.
+
+    Split from `assemble` so that the integrator can run this part as array code
+    (one fused reduction over the obstacles) and the rest, with the controller,
+    through `jaxnav.sim._robots.scalarized`. More than `NEAREST_CHUNK` obstacles are
+    reduced in chunks of that many, each computed from its own slice of `centers`
+    (the same operations per obstacle, so the same bits as one reduction).
+
+    Args:
+        pos: `[2]` position; target: `[2]`; centers: `[K, 2]`; offset: `[K]`
+            (`clearance_offset`).
+        walls: None (the disks alone), or `(size, robot_radius)` with `size` the `[2]`
+            workspace size: the four walls then compete with the disks for the
+            nearest obstacle (a disk wins a tie) and are appended to the `[K]` arrays.
+    """
+    px, py = pos[0], pos[1]
+
+    def part(c, off):
+        ox, oy = c[:, 0] - px, c[:, 1] - py  # [k]
+        q = ox * ox + oy * oy
+        raw = jnp.sqrt(q) - off  # hardware sqrt: cheaper here than q * rsqrt(q) (measured)
+        return ox, oy, q, raw  # raw is about FAR + |o - x| for masked slots
+
+    ox, oy, q, raw = part(centers, offset)
+    k = centers.shape[0]
+    if k <= NEAREST_CHUNK:  # the arrays above, shared with `assemble` (a one-chunk recompute changed APF's program)
+        best = nearest(raw, ox, oy)
+    else:
+        best = None
+        for s in range(0, k, NEAREST_CHUNK):
+            cx, cy, _, craw = part(centers[s : s + NEAREST_CHUNK], offset[s : s + NEAREST_CHUNK])
+            r = nearest(craw, cx, cy)
+            best = r if best is None else _pick(best, r)  # an earlier chunk wins ties, like argmin
+    R_disk = jnp.minimum(best[0], FAR)  # exactly FAR when every slot is masked
+    if walls is not None:
+        size, rt = walls
+        wc, wnx, wny = wall_entries(pos, size, rt)
+        for entry in zip(wc, wnx, wny):
+            best = _pick(best, entry)  # scalar selects: the disks' reduction stays one fused pass
+        ox = jnp.concatenate([ox, jnp.stack(wnx)])
+        oy = jnp.concatenate([oy, jnp.stack(wny)])
+        q = jnp.concatenate([q, jnp.ones((4,), q.dtype)])
+        raw = jnp.concatenate([raw, jnp.stack(wc)])
+    R, wx, wy = best
+    R = jnp.minimum(R, FAR)
+    return Geometry(tx=target[0] - px, ty=target[1] - py, ox=ox, oy=oy, q=q, raw=raw, R=R, wx=wx, wy=wy, R_disk=R_disk)
+
+
+def assemble(g: Geometry, d_max) -> Observation:
+    """The `Observation` of a `Geometry`: unit vectors, clearances, `d_max`."""
+    d2 = g.tx * g.tx + g.ty * g.ty
+    inv_d = fastmath.rsqrt(d2)
+    d = d2 * inv_d
+    u = jnp.stack([g.tx * inv_d, g.ty * inv_d])
+    inv_w = fastmath.rsqrt(g.wx * g.wx + g.wy * g.wy)
+    w = jnp.stack([g.wx * inv_w, g.wy * inv_w])
+    inv_q = fastmath.rsqrt(g.q)
+    away = jnp.stack([-g.ox * inv_q, -g.oy * inv_q], axis=-1)
+    clearance = jnp.minimum(g.raw, FAR)  # exactly FAR for masked slots
+    return Observation(d=d, u=u, R=g.R, w=w, clearance=clearance, away=away, d_max=jnp.asarray(d_max, d.dtype))
+
+
+def observe(pos, target, centers, radii, mask, robot_radius, d_max, *, offset=None, size=None) -> Observation:
+    """Nearest-obstacle features for one position.
+
+    Written component by component, with `jaxnav._fast.fastmath.rsqrt` for the unit
+    vectors: in float32 every operation here is a multiply, add or compare, so
+    XLA fuses the whole observation and controller into one loop.
+
+    Args:
+        pos: `[2]` robot (gripper) position.
+        target: `[2]` target centre.
+        centers: `[K, 2]` obstacle centres (the arm appends its base disk).
+        radii: `[K]` obstacle radii.
+        mask: `[K]` bool, real obstacles.
+        robot_radius: `rt`.
+        d_max: turning distance, passed through to the controller.
+        offset: optional `clearance_offset(radii, mask, robot_radius)`, precomputed.
+        size: optional `[2]` workspace size: the four walls are then seen as obstacles
+            (`SimConfig.walls`), and `clearance`/`away` get four wall entries.
+
+    Returns:
+        An `Observation`.
+    """
+    if offset is None:
+        offset = clearance_offset(radii, mask, robot_radius)
+    walls = None if size is None else (jnp.asarray(size), robot_radius)
+    return assemble(geometry(pos, target, centers, offset, walls), d_max)
