@@ -510,11 +510,14 @@ def train_networks(
     Args:
         x_train: `[n, n_in]` scaled inputs.
         y_train: `[n]` or `[n, q]` labels.
-        x_val, y_val: validation set (optional; without it `keep_best` uses the
-            training loss).
-        widths, lrs, seeds: per-network hidden width, learning rate and seed;
-            scalars or equal-length sequences (see `grid` for products). `lrs`
-            defaults to `config.lr`, `seeds` to `config.seed`.
+        x_val: `[m, n_in]` scaled validation inputs (optional; without a validation set
+            `keep_best` uses the training loss).
+        y_val: `[m]` or `[m, q]` validation labels (optional, with `x_val`).
+        widths: per-network hidden width; a scalar or a sequence (see `grid` for products).
+        lrs: per-network learning rate; a scalar or a sequence as long as `widths`
+            (default `config.lr`).
+        seeds: per-network seed; a scalar or a sequence as long as `widths`
+            (default `config.seed`).
         activations: (hidden, output), e.g. `ANN1_ACTIVATIONS` or `ANN2_ACTIVATIONS`.
         metric: "accuracy" (labels in {-1, 0, 1}) or "mae" for the per-epoch validation metric.
         config: a `TrainConfig`.

@@ -111,7 +111,10 @@ def evaluate_arrays(
     differences up to about 1e-6). Each is deterministic: same inputs, same bits.
 
     Args:
-        ws, controller, cfg, robot: as for `rollout`.
+        ws: a `Workspace` batch (`B` episodes), as for `rollout`.
+        controller: the controller, as for `rollout`.
+        cfg: a `SimConfig`, as for `rollout`.
+        robot: None or `PointMass()` for the point mass, `RPArm(...)` for the arm.
         chunk_size: the most episodes per compiled call (None: `CHUNK_SIZE`); the batch is cut into
             `ceil(B / chunk_size)` equal chunks, each rounded up to a multiple of the device count.
         progress: None, True (print to stderr) or a callable `(done, total)`.

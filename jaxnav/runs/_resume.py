@@ -115,7 +115,13 @@ def evaluate_resumable(
     """`jaxnav.evaluate` that keeps each finished chunk in `run_dir` and skips it on a rerun.
 
     Args:
-        ws, controller, cfg, robot, chunk_size, progress, lyapunov_tol: as for `evaluate`.
+        ws: a `Workspace` batch, as for `evaluate`.
+        controller: the controller, as for `evaluate`.
+        cfg: a `SimConfig`, as for `evaluate`.
+        robot: None, `PointMass()` or `RPArm(...)`, as for `evaluate`.
+        chunk_size: the most episodes per compiled call, as for `evaluate`.
+        progress: None, True or a callable, as for `evaluate`.
+        lyapunov_tol: the tolerance of the Lyapunov check, as for `evaluate`.
         run_dir: directory for the manifest and chunk files.
 
     Returns:

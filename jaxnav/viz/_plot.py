@@ -424,7 +424,9 @@ def plot_speed_lyapunov(ws: Workspace, out, cfg: SimConfig, axes=None, *, index=
     `v(t) = |v0| / (1 + |v0| t / d0)^2` is drawn dashed for comparison.
 
     Args:
-        ws, out, cfg: as for `plot_trajectories`.
+        ws: the workspace batch the rollouts ran on, as for `plot_trajectories`.
+        out: a `RolloutOutput` or a mapping `label -> RolloutOutput`, as for `plot_trajectories`.
+        cfg: the `SimConfig` of the rollouts, as for `plot_trajectories`.
         axes: two axes `(ax_v, ax_L)`; a new figure is made if None.
         index: an episode index or a list of them (drawn with the same colour per controller).
         reference: draw the obstacle-free curve of the first episode.
