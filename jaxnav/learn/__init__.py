@@ -15,6 +15,7 @@ from jaxnav.learn._finetune import (
     episode_loss as episode_loss,
     finetune as finetune,
     hard_workspaces as hard_workspaces,
+    tune_mask as tune_mask,
 )
 from jaxnav.learn._mlp import ENCODINGS as ENCODINGS, MLPController as MLPController, encode as encode
 from jaxnav.learn._netfile import load_mlp as load_mlp, save_mlp as save_mlp
@@ -55,4 +56,5 @@ __all__ = [
     "teacher_demonstrations",
     "train_controller",
     "train_networks",
+    "tune_mask",
 ]
