@@ -449,7 +449,7 @@ def tune_mask(which: str = "weights"):
     imitation MLP turns less than the teacher, whose turn is `pi/2` with an
     obstacle straight ahead (the study MLP's largest turn of an episode is
     typically 0.89 * pi/2, at most 0.96 * pi/2 over 100,000 held-out episodes),
-    and scaling every turn up lowers its collisions (README). Saturated units
+    and scaling every turn up lowers its collisions (docs/research.md). Saturated units
     pass little gradient, while `eps_max` scales every turn at once. A tuned
     `eps_max` may exceed `pi/2`; `MLPController` clips the turn to `pi/2`
     (Theorem 1's condition), and `Episodes.max_abs_eps` shows whether it acted.
