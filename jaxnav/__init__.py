@@ -5,11 +5,13 @@ The package is layered; each layer imports only the ones above it:
 - `jaxnav.sim`: the simulator (configuration, workspaces, robots, controllers, solver, integrator).
 - `jaxnav.runs`: Monte Carlo evaluation, resumable and multi-process runs, sweeps, suites.
 - `jaxnav.learn`: the MLPs, demonstrations, training and fine-tuning through rollouts.
+- `jaxnav.env`: the task as a gymnax environment (the optional extra `jaxnav[rl]`).
 - `jaxnav.viz`: figures; `jaxnav.paper`: the paper's scenarios, claims and `reproduce`;
   `jaxnav.bench`: the benchmark; `jaxnav.cli`: the command line.
 
-The names below are the everyday API; `jaxnav.viz`, `jaxnav.paper`, `jaxnav.bench` and
-`jaxnav.cli` load on first use, so `import jaxnav` does not import matplotlib.
+The names below are the everyday API; `jaxnav.viz`, `jaxnav.paper`, `jaxnav.bench`,
+`jaxnav.cli` and `jaxnav.env` load on first use, so `import jaxnav` does not import
+matplotlib or gymnax.
 """
 
 import importlib as _importlib
@@ -83,7 +85,7 @@ from jaxnav.sim import (
 
 __version__ = "0.1.0"
 
-_LAZY = ("bench", "cli", "paper", "viz")
+_LAZY = ("bench", "cli", "env", "paper", "viz")
 
 
 def __getattr__(name):

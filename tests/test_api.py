@@ -24,11 +24,19 @@ PUBLIC = (
     "load_mlp SliderRecorder init_mlp mlp_apply FinetuneConfig finetune evaluate_suite sample_suite"
 ).split()
 
-SUBPACKAGES = ("sim", "runs", "learn", "viz", "paper", "bench", "cli")
+SUBPACKAGES = ("sim", "runs", "learn", "env", "viz", "paper", "bench", "cli")
 
 # Layers from the bottom up: a module may import from its own layer and those before it.
 # `_errors`, `_checks` and `_fast` are the base every layer uses.
-LAYERS = (("_errors", "_checks", "_fast"), ("sim",), ("viz",), ("runs",), ("learn",), ("paper", "bench"), ("cli",))
+LAYERS = (
+    ("_errors", "_checks", "_fast"),
+    ("sim",),
+    ("viz",),
+    ("runs",),
+    ("learn", "env"),
+    ("paper", "bench"),
+    ("cli",),
+)
 ROOT = Path(jaxnav.__file__).parent
 
 
@@ -40,6 +48,8 @@ def test_public_names_are_exported():
 
 @pytest.mark.parametrize("name", ("jaxnav", *(f"jaxnav.{p}" for p in SUBPACKAGES)))
 def test_all_resolves_and_shadows_no_module(name):
+    if name == "jaxnav.env":
+        pytest.importorskip("gymnax")  # the optional extra `jaxnav[rl]`
     package = importlib.import_module(name)
     assert package.__all__ == sorted(set(package.__all__), key=package.__all__.index), "duplicates in __all__"
     for attr in package.__all__:
