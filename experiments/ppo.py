@@ -390,7 +390,7 @@ def main(argv=None) -> int:
             "seconds": dict(train=round(t_train, 1), evaluation=round(t_eval, 1)),
             "statuses_equal_reference": same,
             "rows": res.rows,
-            "curve": rows,
+            "curve": out.with_suffix(".csv").name,
             "jax": jax.__version__,
             "devices": [str(d) for d in jax.devices()],
         },
