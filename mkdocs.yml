@@ -18,6 +18,7 @@ nav:
   - Hard-world suites: suites.md
   - Sweeps and fine-tuning: research.md
   - Fine-tuning with walls: finetune_walls.md
+  - Gymnax environment and PPO: rl.md
   - Performance: performance.md
   - Devices and clusters: devices.md
   - API reference:
@@ -25,6 +26,7 @@ nav:
       - jaxnav.sim: api/sim.md
       - jaxnav.runs: api/runs.md
       - jaxnav.learn: api/learn.md
+      - jaxnav.env: api/env.md
       - jaxnav.viz: api/viz.md
       - jaxnav.paper: api/paper.md
       - jaxnav.bench: api/bench.md

@@ -23,6 +23,7 @@ PACKAGES = (
     "jaxnav.sim",
     "jaxnav.runs",
     "jaxnav.learn",
+    "jaxnav.env",
     "jaxnav.viz",
     "jaxnav.paper",
     "jaxnav.bench",
