@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.runs._evaluate import EPISODE_FIELDS, evaluate_arrays, run_order
+from jaxnav.runs._evaluate import evaluate_arrays, run_order
 from jaxnav.sim._integrate import simulate
+from jaxnav.sim._metrics import EPISODE_FIELDS
 
 # The two drivers run the same per-episode functions, compiled in other contexts: the
 # statuses agree exactly, the real-valued fields to float32 round-off.

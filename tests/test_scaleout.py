@@ -15,8 +15,8 @@ import pytest
 import jaxnav
 import jaxnav.runs._io
 from jaxnav.runs import _distributed as distributed
-from jaxnav.runs._evaluate import EPISODE_FIELDS
 from jaxnav.runs._resume import RunDir, evaluate_resumable, run_fingerprint
+from jaxnav.sim._metrics import EPISODE_FIELDS
 
 HELPERS = Path(__file__).parent / "helpers"
 

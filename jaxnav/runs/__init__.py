@@ -9,7 +9,6 @@ from jaxnav.runs._distributed import (
 )
 from jaxnav.runs._evaluate import (
     CHUNK_SIZE as CHUNK_SIZE,
-    EPISODE_FIELDS as EPISODE_FIELDS,
     Progress as Progress,
     evaluate as evaluate,
     evaluate_arrays as evaluate_arrays,
@@ -30,6 +29,7 @@ from jaxnav.runs._suites import (
     suite_table as suite_table,
 )
 from jaxnav.runs._sweep import SweepResult as SweepResult, expand_grid as expand_grid, sweep as sweep
+from jaxnav.sim._metrics import EPISODE_FIELDS as EPISODE_FIELDS
 
 __all__ = [
     "CHUNK_SIZE",

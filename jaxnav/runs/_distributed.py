@@ -20,8 +20,8 @@ import jax
 import numpy as np
 
 from jaxnav._errors import JaxnavError
-from jaxnav.runs._evaluate import CHUNK_SIZE, EPISODE_FIELDS, evaluate_arrays
-from jaxnav.sim._metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
+from jaxnav.runs._evaluate import CHUNK_SIZE, evaluate_arrays
+from jaxnav.sim._metrics import EPISODE_FIELDS, LYAPUNOV_TOL, Episodes, Summary, summarize
 from jaxnav.sim._workspace import WorkspaceConfig, sample_workspaces
 
 

@@ -14,7 +14,7 @@ from jax.sharding import AxisType, NamedSharding, PartitionSpec as P
 from jaxnav._checks import check_count
 from jaxnav.sim._config import SimConfig
 from jaxnav.sim._integrate import check_inputs, final_episode, simulate
-from jaxnav.sim._metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
+from jaxnav.sim._metrics import EPISODE_FIELDS, LYAPUNOV_TOL, Episodes, Summary, summarize
 from jaxnav.sim._robots import PointMass
 from jaxnav.sim._workspace import Workspace
 
@@ -24,18 +24,6 @@ from jaxnav.sim._workspace import Workspace
 # arrays of the running episodes in cache.
 CHUNK_SIZE = 16384
 SLOTS = 1024
-
-EPISODE_FIELDS = (
-    "status",
-    "time",
-    "path_length",
-    "min_clearance",
-    "final_distance",
-    "max_abs_eps",
-    "max_lyapunov_rise",
-    "d0",
-    "t_star",
-)
 
 
 @partial(jax.jit, static_argnames=("block",))

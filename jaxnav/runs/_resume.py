@@ -17,9 +17,9 @@ import jax
 import numpy as np
 
 from jaxnav._errors import JaxnavError
-from jaxnav.runs._evaluate import CHUNK_SIZE, EPISODE_FIELDS, evaluate_arrays
+from jaxnav.runs._evaluate import CHUNK_SIZE, evaluate_arrays
 from jaxnav.runs._io import load_npz, read_json, save_npz, write_json
-from jaxnav.sim._metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
+from jaxnav.sim._metrics import EPISODE_FIELDS, LYAPUNOV_TOL, Episodes, Summary, summarize
 from jaxnav.sim._robots import PointMass
 
 

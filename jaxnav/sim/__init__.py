@@ -23,6 +23,7 @@ from jaxnav.sim._integrate import (
     rollout_episode as rollout_episode,
 )
 from jaxnav.sim._metrics import (
+    EPISODE_FIELDS as EPISODE_FIELDS,
     LYAPUNOV_TOL as LYAPUNOV_TOL,
     Episodes as Episodes,
     Summary as Summary,
@@ -51,6 +52,7 @@ from jaxnav.sim._workspace import (
 )
 
 __all__ = [
+    "EPISODE_FIELDS",
     "LYAPUNOV_TOL",
     "APFController",
     "ButcherTableau",

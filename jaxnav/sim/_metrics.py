@@ -26,6 +26,21 @@ RATE_FIELDS = (
 )
 
 
+EPISODE_FIELDS = (
+    "status",
+    "time",
+    "path_length",
+    "min_clearance",
+    "final_distance",
+    "max_abs_eps",
+    "max_lyapunov_rise",
+    "d0",
+    "t_star",
+)
+"""The per-episode arrays the simulator returns and `Episodes.from_arrays` reads, each `[B]`;
+`Episodes` adds the two ratios computed from them."""
+
+
 class Episodes(NamedTuple):
     """Per-episode results, NumPy arrays of shape `[B]`.
 
@@ -48,20 +63,7 @@ class Episodes(NamedTuple):
 
     @classmethod
     def from_arrays(cls, arrays: dict, target_radius: float) -> Episodes:
-        a = {
-            k: np.asarray(arrays[k])
-            for k in (
-                "status",
-                "time",
-                "path_length",
-                "min_clearance",
-                "final_distance",
-                "max_abs_eps",
-                "max_lyapunov_rise",
-                "d0",
-                "t_star",
-            )
-        }
+        a = {k: np.asarray(arrays[k]) for k in EPISODE_FIELDS}
         # No obstacle at all (every slot masked): the clearance is infinite, not the FAR placeholder.
         a["min_clearance"] = np.where(a["min_clearance"] >= FAR / 2, np.inf, a["min_clearance"])
         reached = a["status"] == Status.REACHED
