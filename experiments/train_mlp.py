@@ -36,8 +36,9 @@ import jax
 import numpy as np
 
 import jaxnav
+from jaxnav._files import atomic_write_text
 from jaxnav.learn._data import balance, concat, label_stats, teacher_demonstrations
-from jaxnav.learn._netfile import atomic_write_text, save_mlp
+from jaxnav.learn._netfile import save_mlp
 from jaxnav.learn._train import (
     ANN1_ACTIVATIONS,
     TrainConfig,
@@ -46,7 +47,7 @@ from jaxnav.learn._train import (
     train_controller,
     train_networks,
 )
-from jaxnav.runs._evaluate import EPISODE_FIELDS
+from jaxnav.sim._metrics import EPISODE_FIELDS
 
 SUMMARY_KEYS = (
     "success_rate",

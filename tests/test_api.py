@@ -27,9 +27,9 @@ PUBLIC = (
 SUBPACKAGES = ("sim", "runs", "learn", "env", "viz", "paper", "bench", "cli")
 
 # Layers from the bottom up: a module may import from its own layer and those before it.
-# `_errors`, `_checks` and `_fast` are the base every layer uses.
+# `_errors`, `_checks`, `_files` and `_fast` are the base every layer uses.
 LAYERS = (
-    ("_errors", "_checks", "_fast"),
+    ("_errors", "_checks", "_files", "_fast"),
     ("sim",),
     ("viz",),
     ("runs",),
@@ -63,7 +63,7 @@ def test_the_facade_is_the_subpackages_objects():
     assert jaxnav.evaluate is jaxnav.runs.evaluate
     assert jaxnav.rollout is jaxnav.sim.rollout
     assert jaxnav.finetune is jaxnav.learn.finetune and callable(jaxnav.finetune)
-    assert jaxnav.viz.plot_trajectories is importlib.import_module("jaxnav.viz._plot").plot_trajectories
+    assert jaxnav.viz.plot_trajectories is importlib.import_module("jaxnav.viz._workspace").plot_trajectories
 
 
 def test_import_jaxnav_does_not_load_matplotlib():

@@ -62,7 +62,7 @@ def test_round_trip_is_bit_exact(tmp_path):
     assert a.keys() == b.keys() and all(a[k].tobytes() == b[k].tobytes() for k in a)
     assert load_mlp_controller(path).widths == (5, 6)
     assert load_mlp_controller(path, round_direction=True).round_direction
-    assert not [f for f in os.listdir(tmp_path) if f.startswith(".tmp")]  # no temporary files left
+    assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]  # no temporary files left
 
 
 def test_truncated_and_garbage_files_fail_clearly(tmp_path):

@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 
 import jaxnav
+from jaxnav import paper, viz as plot
 from jaxnav.runs import _io as io
 from jaxnav.sim._status import Status
-from jaxnav.viz import _plot as plot
+from jaxnav.viz import _style as viz_style
 
 CFG = jaxnav.SimConfig(dt=0.1, v0=3.0, d_max=2.0, robot_radius=0.25, target_radius=1.0, save_every=5)
 
-# What plot.py's docstring documents; the scenario data must stay where documented.
+# What jaxnav/paper/_scenarios.py's docstring documents; the scenario data must stay where documented.
 DOCUMENTED = {
     "fig7a": (
         (4, 19),
@@ -36,7 +37,7 @@ DOCUMENTED = {
 @pytest.fixture(scope="module")
 def fig7():
     """Both scenarios as one batch, the horizon sized from t*, and the teacher's rollout."""
-    ws = plot.fig7_workspaces(CFG)
+    ws = paper.fig7_workspaces(CFG)
     cfg = CFG.replace(steps=jaxnav.horizon_steps(ws, CFG, factor=2.0))
     return ws, cfg, jaxnav.rollout(ws, jaxnav.TeacherController(), cfg)
 
@@ -61,8 +62,8 @@ def _segment_clearance(start, target, center, radius, rt):
 
 
 def test_scenarios_are_where_documented():
-    scenarios = plot.fig7_scenarios(CFG)
-    assert list(scenarios) == ["fig7a", "fig7b"] == list(plot.FIG7)
+    scenarios = paper.fig7_scenarios(CFG)
+    assert list(scenarios) == ["fig7a", "fig7b"] == list(paper.FIG7)
     for name, (start, target, obstacles) in DOCUMENTED.items():
         s = scenarios[name]
         assert s.workspace.batch_size == 1
@@ -72,13 +73,13 @@ def test_scenarios_are_where_documented():
         got = np.c_[np.asarray(s.workspace.centers)[0][mask], np.asarray(s.workspace.radii)[0][mask]]
         np.testing.assert_allclose(got, obstacles, rtol=1e-6)
         np.testing.assert_allclose(np.asarray(s.workspace.size)[0], (30, 25))
-        assert s.obstacles == plot.FIG7[name]["obstacles"] and s.caption
+        assert s.obstacles == paper.FIG7[name]["obstacles"] and s.caption
 
 
 def test_batch_matches_the_single_scenarios():
-    ws = plot.fig7_workspaces(CFG)
+    ws = paper.fig7_workspaces(CFG)
     assert ws.batch_size == 2
-    for i, s in enumerate(plot.fig7_scenarios(CFG).values()):
+    for i, s in enumerate(paper.fig7_scenarios(CFG).values()):
         for a, b in zip(ws[i], s.workspace):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -111,7 +112,7 @@ def test_speed_from_positions_is_eq2():
 def test_valid_steps_stops_at_the_end_of_the_episode(fig7):
     _, _, out = fig7
     for b in range(2):
-        n = plot._valid_steps(out, b)
+        n = viz_style.valid_steps(out, b)
         times = np.asarray(out.times)
         assert times[n - 1] >= float(out.time[b]) and (n == 1 or times[n - 2] < float(out.time[b]))
 
@@ -135,7 +136,7 @@ def test_plot_functions_return_axes_and_figures(fig7):
 
 def test_scenario_figure_png(fig7, tmp_path):
     ws, cfg, out = fig7
-    fig = plot.scenario_figure(ws, {"teacher": out}, cfg, index=0, title="Fig. 7" + plot.FIG7["fig7a"]["caption"])
+    fig = plot.scenario_figure(ws, {"teacher": out}, cfg, index=0, title="Fig. 7" + paper.FIG7["fig7a"]["caption"])
     assert len(fig.axes) == 3
     img = _check_png(io.save_figure(fig, tmp_path / "fig7a.png", dpi=80))
     assert img.shape[1] > img.shape[0]  # the wide layout

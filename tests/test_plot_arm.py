@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 import jaxnav
+from jaxnav import paper, viz as plot
 from jaxnav.cli import _main as cli
 from jaxnav.runs import _io as io
 from jaxnav.sim._status import Status
-from jaxnav.viz import _plot as plot
+from jaxnav.viz import _style as viz_style
 
 CFG = jaxnav.SimConfig(dt=0.1, v0=3.0, d_max=2.0, robot_radius=0.25, target_radius=1.0, save_every=5)
 ARM = jaxnav.RPArm(r1=5.0, r_max=30.0, base=(0.0, 0.0))
@@ -24,7 +25,7 @@ ARM = jaxnav.RPArm(r1=5.0, r_max=30.0, base=(0.0, 0.0))
 @pytest.fixture(scope="module")
 def fig9():
     """The scenarios as one batch, a horizon of twice the slowest t*, and both rollouts."""
-    ws = plot.fig9_workspaces(CFG)
+    ws = paper.fig9_workspaces(CFG)
     cfg = CFG.replace(steps=jaxnav.horizon_steps(ws, CFG, factor=2.0))
     teacher = jaxnav.rollout(ws, jaxnav.TeacherController(), cfg, robot=ARM)
     straight = jaxnav.rollout(ws, jaxnav.StraightController(), cfg, robot=ARM)
@@ -51,14 +52,14 @@ def _fk(joints):
 
 
 def test_fig9_data_is_the_papers_arm_and_reachable():
-    assert plot.FIG9_ARM == dict(r1=5.0, r_max=30.0, base=(0.0, 0.0))
-    assert plot.fig9_arm() == ARM == jaxnav.RPArm()  # the CLI's default arm
-    assert list(plot.FIG9) == ["fig9a", "fig9b", "fig9c"]
-    for s in plot.FIG9.values():
+    assert paper.FIG9_ARM == dict(r1=5.0, r_max=30.0, base=(0.0, 0.0))
+    assert paper.fig9_arm() == ARM == jaxnav.RPArm()  # the CLI's default arm
+    assert list(paper.FIG9) == ["fig9a", "fig9b", "fig9c"]
+    for s in paper.FIG9.values():
         for p in (s["start"], s["target"]):
             assert 5.0 + CFG.robot_radius < np.hypot(*p) < 35.0
-    scenarios = plot.fig9_scenarios(CFG)
-    assert set(scenarios) == set(plot.FIG9)
+    scenarios = paper.fig9_scenarios(CFG)
+    assert set(scenarios) == set(paper.FIG9)
     assert all(sc.workspace.batch_size == 1 for sc in scenarios.values())
     for sc in scenarios.values():
         # Each scenario's documented data ends up in its workspace.
@@ -66,7 +67,7 @@ def test_fig9_data_is_the_papers_arm_and_reachable():
         np.testing.assert_allclose(np.asarray(sc.workspace.target)[0], sc.target)
         k = len(sc.obstacles)
         np.testing.assert_allclose(np.asarray(sc.workspace.radii)[0, :k], [o[2] for o in sc.obstacles])
-    assert plot.fig9_workspaces(CFG).batch_size == 3
+    assert paper.fig9_workspaces(CFG).batch_size == 3
 
 
 def test_teacher_reaches_every_target_and_straight_collides(fig9):
@@ -81,7 +82,7 @@ def test_teacher_reaches_every_target_and_straight_collides(fig9):
 def test_fig9a_straight_path_hits_the_singularity_disk(fig9):
     """In fig9a the straight gripper path runs into the artificial obstacle, not a real one."""
     ws, _, _, straight = fig9
-    n = plot._valid_steps(straight, 0)
+    n = viz_style.valid_steps(straight, 0)
     end = np.asarray(straight.positions)[0, n - 1]
     rho = np.linalg.norm(end - np.asarray(ARM.base))
     assert rho - ARM.r1 - CFG.robot_radius < 0.2
@@ -124,7 +125,7 @@ def test_links_are_the_forward_kinematics_of_the_saved_joints(fig9):
 
 def test_arm_instants_spaced_along_the_path(fig9):
     _, _, teacher, _ = fig9
-    n = plot._valid_steps(teacher, 1)
+    n = viz_style.valid_steps(teacher, 1)
     ks = plot.arm_instants(teacher, 1, 6)
     assert ks[0] == 0 and ks[-1] == n - 1 and ks == sorted(set(ks)) and len(ks) == 6
     p = np.asarray(teacher.positions)[1, :n]
@@ -138,7 +139,7 @@ def test_plot_joints_are_the_saved_joints(fig9):
     _, _, teacher, _ = fig9
     fig, (ax_r, ax_p) = plt.subplots(2, 1)
     plot.plot_joints({"teacher": teacher}, 2, (ax_r, ax_p), arm=ARM)
-    n = plot._valid_steps(teacher, 2)
+    n = viz_style.valid_steps(teacher, 2)
     r_line, p_line = ax_r.get_lines()[0], ax_p.get_lines()[0]
     np.testing.assert_array_equal(r_line.get_xdata(), np.asarray(teacher.times)[:n])
     np.testing.assert_array_equal(r_line.get_ydata(), np.asarray(teacher.joints)[2, :n, 0])

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 import jaxnav
+from jaxnav import viz as plot
 from jaxnav.cli import main
 from jaxnav.paper import _reproduce as reproduce
 from jaxnav.runs._io import save_figure
 from jaxnav.sim._metrics import LYAPUNOV_TOL
-from jaxnav.viz import _plot as plot
 
 # Width 8: the MLP programs compile in a fraction of width 32's time (one tanh per hidden unit).
 TINY = dataclasses.replace(

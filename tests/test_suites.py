@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import jaxnav
+from jaxnav import viz
 from jaxnav._errors import JaxnavError
 from jaxnav.cli import _main as cli
 from jaxnav.runs import _suites as suites
@@ -273,7 +274,7 @@ def test_figure_with_perfect_and_zero_rates():
             lo, hi = jaxnav.wilson_interval(kk, 300)
             row.update({f"{name}_rate": kk / 300, f"{name}_lo": lo, f"{name}_hi": hi})
         rows.append(row)
-    fig = suites.suite_figure(rows)
+    fig = viz.suite_figure(rows, failures=suites.FAILURES)
     assert len(fig.axes) == 2
     fig.savefig(__import__("io").BytesIO(), format="png")
     assert "| s v1 | all | no | 300 | 100.0 [98.7, 100.0] |" in suites.suite_table(rows)

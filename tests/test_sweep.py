@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.runs._sweep import expand_grid, plot_heatmap, plot_success_vs, sweep
+from jaxnav.runs._sweep import expand_grid, sweep
+from jaxnav.viz import plot_heatmap, plot_success_vs
 
 CONTROLLERS = {"teacher": jaxnav.TeacherController(), "apf": jaxnav.APFController()}
 

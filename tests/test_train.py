@@ -27,11 +27,11 @@ from jaxnav.learn._train import (
     grid,
     history_rows,
     paper_rule_update,
-    plot_history,
     save_history,
     train_controller,
     train_networks,
 )
+from jaxnav.viz import plot_training_history
 
 # --- the paper's rule against a hand computation --------------------------------------------
 
@@ -162,7 +162,7 @@ def test_loss_curves_written(tmp_path):
     rows = history_rows(res, 0, "ANN1")
     assert [r["epoch"] for r in rows] == [1, 2, 3]
     save_history(rows, tmp_path / "c.json", tmp_path / "c.csv")
-    plot_history(rows, tmp_path / "c.png")
+    plot_training_history(rows, tmp_path / "c.png")
     assert json.loads((tmp_path / "c.json").read_text())[0]["network"] == "ANN1"
     assert (tmp_path / "c.csv").read_text().splitlines()[0].startswith("network,epoch,train_loss")
     assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"

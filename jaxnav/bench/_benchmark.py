@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxnav.runs._io import save_figure
+from jaxnav._files import save_figure
 
 # NumPy implementation ----------------------------------------------------------------
 
@@ -762,49 +762,10 @@ def table(res: dict) -> str:
 
 
 def plot_results(res: dict, path) -> Path:
-    """Writes a PNG summary of `res` atomically (temporary file, then `os.replace`)."""
-    import matplotlib
+    """Writes `jaxnav.viz.benchmark_figure(res)` as a PNG, atomically, at 110 dpi."""
+    from jaxnav.viz._bench import benchmark_figure  # matplotlib loads on first use only
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 4, figsize=(19, 4.6))
-    main = {n: e for n, e in res["main"].items() if isinstance(e, dict) and "steps_per_s" in e}
-    names = list(main)
-    rates = [main[n]["steps_per_s"]["median"] / 1e6 for n in names]
-    lo = [main[n]["steps_per_s"]["min"] / 1e6 for n in names]
-    hi = [main[n]["steps_per_s"]["max"] / 1e6 for n in names]
-    ax = axes[0]
-    ax.barh(range(len(names)), rates, xerr=[np.subtract(rates, lo), np.subtract(hi, rates)], color="tab:blue")
-    ax.set_yticks(range(len(names)), names, fontsize=8)
-    ax.set_xscale("log")
-    ax.set_xlabel("M robot-steps/s (median, min-max)")
-    for i, n in enumerate(names):
-        r = main[n].get("ratio_vs_numpy_teacher")
-        if r:
-            ax.text(rates[i], i, f" x{r['median']:.1f}", va="center", fontsize=7)
-    ax.set_title(f"throughput, B={res['meta']['settings']['batch']}, K={res['meta']['settings']['obstacles']}")
-    for ax, kind, key, label in (
-        (axes[1], "batch", "batch", "batch size B"),
-        (axes[2], "obstacles", "obstacles", "obstacle count K"),
-        (axes[3], "steps", "steps", "RK4 steps"),
-    ):
-        rows = res["scaling"][kind]
-        xs = [r[key] for r in rows]
-        ax.plot(xs, [r["jax"]["steps_per_s"]["median"] / 1e6 for r in rows], "o-", label="jaxnav teacher")
-        if "numpy" in rows[0]:
-            ax.plot(xs, [r["numpy"]["steps_per_s"]["median"] / 1e6 for r in rows], "s--", label="NumPy teacher")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel(label)
-        ax.set_ylabel("M robot-steps/s")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    try:
-        return save_figure(fig, path, dpi=110)  # atomic, with the usual file permissions
-    finally:
-        plt.close(fig)
+    return save_figure(benchmark_figure(res), path, dpi=110)
 
 
 # The most XLA CPU devices --cpu-devices asks for: more than any CPU has cores, and

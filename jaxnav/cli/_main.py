@@ -49,9 +49,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxnav
+from jaxnav import viz as plot
 from jaxnav._checks import MAX_STEPS, check_eps_max, check_memory
 from jaxnav._errors import JaxnavError
 from jaxnav.learn._finetune import TUNE_CHOICES
+from jaxnav.paper import _scenarios as scenarios
 from jaxnav.runs import _io as io
 from jaxnav.runs._evaluate import CHUNK_SIZE, evaluate
 from jaxnav.sim._config import SimConfig, check_horizon, horizon_steps, obstacle_free_time, trajectory_bytes
@@ -59,7 +61,6 @@ from jaxnav.sim._controllers import APFController, TeacherController, strong_lea
 from jaxnav.sim._integrate import rollout
 from jaxnav.sim._robots import PointMass, RPArm
 from jaxnav.sim._workspace import WorkspaceConfig, sample_shares, sample_workspaces
-from jaxnav.viz import _plot as plot
 
 try:  # the neural controller's commands; the rest of the CLI works without them
     from jaxnav.cli import _nn as cli_nn
@@ -831,7 +832,7 @@ def _add_plot(subparsers) -> None:
     )
     p.add_argument(
         "--scenario",
-        choices=sorted(plot.FIG7) + sorted(plot.FIG9),
+        choices=sorted(scenarios.FIG7) + sorted(scenarios.FIG9),
         default=None,
         help="one of the paper's Fig. 7 (point mass) or Fig. 9 (arm) scenarios",
     )
@@ -863,7 +864,7 @@ def _add_plot(subparsers) -> None:
 
 def _plot_robot(args) -> None:
     """Resolves `--robot` for plot: a Fig. 9 scenario means the arm."""
-    fig9 = args.scenario in plot.FIG9
+    fig9 = args.scenario in scenarios.FIG9
     if args.robot is None:
         args.robot = "arm" if fig9 else "point"
     elif fig9 and args.robot != "arm":
@@ -887,10 +888,10 @@ def _plot_source(args) -> None:
 def _plot_workspaces(args, cfg: SimConfig, robot):
     """The workspaces to draw and a default title, from --scenario or --seed (checked by `_plot_source`)."""
     if args.scenario is not None:
-        if args.scenario in plot.FIG9:
-            s = plot.fig9_scenarios(cfg)[args.scenario]
+        if args.scenario in scenarios.FIG9:
+            s = scenarios.fig9_scenarios(cfg)[args.scenario]
             return s.workspace, f"Fig. 9{s.caption}"
-        s = plot.fig7_scenarios(cfg)[args.scenario]
+        s = scenarios.fig7_scenarios(cfg)[args.scenario]
         return s.workspace, f"Fig. 7{s.caption}"
     ws = sample(args, robot, make_workspace_config(args))
     lo, hi = args.obstacles
@@ -1080,7 +1081,8 @@ def sweep_table(rows: list, keys: list, *, arm: bool = False) -> str:
 
 
 def _cmd_sweep(args) -> int:
-    from jaxnav.runs._sweep import plot_heatmap, plot_success_vs, sweep
+    from jaxnav.runs._sweep import sweep
+    from jaxnav.viz._sweep import plot_heatmap, plot_success_vs
 
     _check_params(args, args.controllers)
     out_dir = args.out
@@ -1349,8 +1351,9 @@ def side_by_side(before: dict, after: dict, title: str = "") -> str:
 
 
 def _cmd_finetune(args) -> int:
-    from jaxnav.learn._finetune import FinetuneConfig, finetune, hard_workspaces, plot_history, tune_mask
+    from jaxnav.learn._finetune import FinetuneConfig, finetune, hard_workspaces, tune_mask
     from jaxnav.learn._netfile import load_mlp, save_mlp
+    from jaxnav.viz._curves import plot_finetune_history
 
     out_dir = args.out
     fc = FinetuneConfig(
@@ -1472,7 +1475,7 @@ def _cmd_finetune(args) -> int:
             for i, l, g, t in zip(its, history["loss"], history["grad_norm"], history["seconds"])
         ],
     )
-    fig = plot_history(history, out_dir / "learning_curve.png", title=f"fine-tuning {args.params.name}")
+    fig = plot_finetune_history(history, out_dir / "learning_curve.png", title=f"fine-tuning {args.params.name}")
     plt.close(fig)
     record = dict(before=before.to_dict(), after=after.to_dict(), settings=settings, versions=_versions())
     io.write_json(out_dir / "finetune.json", record)

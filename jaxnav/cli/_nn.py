@@ -279,7 +279,8 @@ def _stem(path: str) -> str:
 def cmd_train(args) -> int:
     from jaxnav.learn._data import load_dataset
     from jaxnav.learn._netfile import save_mlp
-    from jaxnav.learn._train import TrainConfig, history_rows, plot_history, save_history, train_controller
+    from jaxnav.learn._train import TrainConfig, history_rows, save_history, train_controller
+    from jaxnav.viz._curves import plot_training_history
 
     plot_path = args.plot or _stem(args.out) + ".loss.png"
     curves = args.curves or _stem(args.out) + ".loss"
@@ -318,7 +319,9 @@ def cmd_train(args) -> int:
     )
     rows = history_rows(rep.ann1, 0, "ANN1") + history_rows(rep.ann2, 0, "ANN2")
     save_history(rows, curves + ".json", curves + ".csv")
-    plot_history(rows, plot_path, title=f"{os.path.basename(args.out)}: {args.encoding} encoding, width {args.width}")
+    plot_training_history(
+        rows, plot_path, title=f"{os.path.basename(args.out)}: {args.encoding} encoding, width {args.width}"
+    )
     train_info = dict(
         data=os.path.abspath(args.data),
         data_info=info,

@@ -503,33 +503,3 @@ def default_trainable(controller):
         }
         return _mask_with(controller, ann1=net_mask(controller.ann1), ann2=net_mask(controller.ann2), **fields)
     return jax.tree.map(lambda x: jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact), controller)
-
-
-def plot_history(history: dict, path=None, title: str = "fine-tuning"):
-    """Loss and gradient norm against iteration."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    from jaxnav.runs._io import save_figure
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
-    it = np.arange(1, len(history["loss"]) + 1)
-    a.plot(it, history["loss"], lw=1)
-    if len(it) >= 10:
-        k = max(3, len(it) // 20)
-        a.plot(it[k - 1 :], np.convolve(history["loss"], np.ones(k) / k, mode="valid"), lw=2, label=f"mean of {k}")
-        a.legend()
-    a.set_xlabel("iteration")
-    a.set_ylabel("loss")
-    a.set_title(title)
-    b.semilogy(it, history["grad_norm"], lw=1)
-    b.set_xlabel("iteration")
-    b.set_ylabel("gradient norm (before clipping)")
-    for ax in (a, b):
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    if path is not None:
-        save_figure(fig, path)
-    return fig

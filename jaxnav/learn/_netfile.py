@@ -19,13 +19,13 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
 import zipfile
 
 import jax.numpy as jnp
 import numpy as np
 
 from jaxnav._errors import JaxnavError
+from jaxnav._files import atomic_write_bytes
 from jaxnav.learn._mlp import FEATURE_NAMES, MLPController, check_encoding
 from jaxnav.learn._nn import Net
 
@@ -41,33 +41,6 @@ def _version() -> str:
         return str(getattr(jaxnav, "__version__", "unknown"))
     except Exception:  # pragma: no cover - only during a partial import
         return "unknown"
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Writes `data` to `path` atomically (temporary file in the same directory, then `os.replace`)."""
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise JaxnavError(f"{path}: the directory {directory} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=directory)
-    try:
-        umask = os.umask(0o022)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path, text: str) -> None:
-    """UTF-8 text, atomically."""
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def save_npz(path, arrays: dict, meta: dict) -> None:

@@ -28,7 +28,8 @@ The optimisers are
   "Training the Network" section, see `paper_rule_update`.
 
 Epoch results (mean training loss, validation loss, validation metric) form the
-loss curves; `save_history` writes them as JSON and CSV and `plot_history` as a PNG.
+loss curves; `save_history` writes them as JSON and CSV, `jaxnav.viz.plot_training_history`
+as a PNG.
 """
 
 from __future__ import annotations
@@ -50,9 +51,9 @@ import optax
 
 from jaxnav._checks import check_count
 from jaxnav._errors import JaxnavError
+from jaxnav._files import atomic_write_text
 from jaxnav.learn._data import Dataset, split
 from jaxnav.learn._mlp import MLPController, check_encoding
-from jaxnav.learn._netfile import atomic_write_bytes, atomic_write_text
 from jaxnav.learn._nn import (
     activation,
     activation_derivative,
@@ -219,8 +220,9 @@ def paper_rule_update(
 # --- sweeps ----------------------------------------------------------------------------
 
 
-class SweepResult(NamedTuple):
-    """The outcome of `train_networks`.
+class NetworkSweep(NamedTuple):
+    """The outcome of `train_networks`: N networks trained side by side (not the evaluation
+    sweep's `jaxnav.runs.SweepResult`).
 
     Attributes:
         params: stacked padded parameters, `[(w1 [N, n, M], b1 [N, M]), (w2 [N, M, q], b2 [N, q])]`.
@@ -504,7 +506,7 @@ def train_networks(
     metric: str = "accuracy",
     config: TrainConfig | None = None,
     progress=None,
-) -> SweepResult:
+) -> NetworkSweep:
     """Trains `N` one-hidden-layer networks at once (one compilation).
 
     Args:
@@ -524,7 +526,7 @@ def train_networks(
         progress: None, True (a line per epoch on stderr) or `callable(epoch, history_row, metric)`.
 
     Returns:
-        A `SweepResult`.
+        A `NetworkSweep`.
     """
     config = config or TrainConfig()
     config.check()
@@ -629,7 +631,7 @@ def train_networks(
     if not np.array_equal(perm, np.arange(perm.size)):
         idx = jnp.asarray(inv)
         best_params = jax.tree.map(lambda a: a[idx], best_params)
-    return SweepResult(
+    return NetworkSweep(
         params=best_params,
         widths=widths,
         lrs=lrs,
@@ -713,8 +715,8 @@ class TrainReport(NamedTuple):
     """What `train_controller` returns beside the controller."""
 
     controller: MLPController
-    ann1: SweepResult
-    ann2: SweepResult
+    ann1: NetworkSweep
+    ann2: NetworkSweep
     val_metrics: dict
     train_stats: dict
 
@@ -808,7 +810,7 @@ def train_controller(
 # --- loss curves ---------------------------------------------------------------------------
 
 
-def history_rows(result: SweepResult, index: int = 0, name: str = "") -> list[dict]:
+def history_rows(result: NetworkSweep, index: int = 0, name: str = "") -> list[dict]:
     """Per-epoch rows of one network of a sweep."""
     h = result.history
     rows = []
@@ -842,27 +844,3 @@ def save_history(rows: list[dict], json_path=None, csv_path=None) -> None:
         w.writeheader()
         w.writerows(rows)
         atomic_write_text(csv_path, buf.getvalue())
-
-
-def plot_history(rows: list[dict], path, title: str = "") -> None:
-    """Plots training and validation loss per epoch (log scale) for each network to a PNG."""
-    from matplotlib.figure import Figure  # no pyplot: works under any backend, no window
-
-    fig = Figure(figsize=(7, 4))
-    ax = fig.add_subplot(1, 1, 1)
-    names = list(dict.fromkeys(r["network"] for r in rows))
-    for name in names:
-        rs = [r for r in rows if r["network"] == name]
-        ep = [r["epoch"] for r in rs]
-        (line,) = ax.plot(ep, [r["train_loss"] for r in rs], label=f"{name} train")
-        ax.plot(ep, [r["val_loss"] for r in rs], "--", color=line.get_color(), label=f"{name} validation")
-    ax.set_yscale("log")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("mean squared error")
-    ax.set_title(title or "training loss")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(path, buf.getvalue())

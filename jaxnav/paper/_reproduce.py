@@ -32,15 +32,16 @@ import numpy as np
 import jaxnav
 from jaxnav.learn import _data as data
 from jaxnav.learn._netfile import load_mlp, save_mlp
-from jaxnav.learn._train import (
-    TrainConfig,
-    evaluate_networks,
-    history_rows,
-    plot_history,
-    save_history,
-    train_controller,
+from jaxnav.learn._train import TrainConfig, evaluate_networks, history_rows, save_history, train_controller
+from jaxnav.paper._scenarios import (
+    STALL,
+    fig7_scenarios,
+    fig7_workspaces,
+    fig9_arm,
+    fig9_scenarios,
+    fig9_workspaces,
+    stall_world,
 )
-from jaxnav.paper._scenarios import STALL, stall_world
 from jaxnav.runs._evaluate import evaluate
 from jaxnav.runs._io import probe_output, save_figure, write_csv, write_json
 from jaxnav.runs._suites import (
@@ -58,7 +59,10 @@ from jaxnav.sim._metrics import LYAPUNOV_TOL, Summary
 from jaxnav.sim._robots import RPArm
 from jaxnav.sim._status import Status
 from jaxnav.sim._workspace import WorkspaceConfig, make_workspaces, sample_workspaces
-from jaxnav.viz import _plot as plot
+from jaxnav.viz._arm import arm_figure
+from jaxnav.viz._curves import plot_training_history
+from jaxnav.viz._stall import stall_figure
+from jaxnav.viz._workspace import scenario_figure
 
 
 @dataclasses.dataclass(frozen=True)
@@ -251,7 +255,7 @@ def _lyapunov_rate(ws1, cfg: SimConfig, positions):
 
 def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
     """Lemma 1, Claims 1-3 and Theorem 1 checked on obstacle-free and cluttered episodes."""
-    import matplotlib.pyplot as plt
+    from jaxnav.viz._curves import claims_figure
 
     ws_cfg = WorkspaceConfig(n_obstacles=(0, 0), target_radius=cfg.target_radius, robot_radius=cfg.robot_radius)
     ws = sample_workspaces(key, n, ws_cfg)
@@ -316,46 +320,24 @@ def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
     err_without = float(np.median(np.abs(dl_exact - without)[sel] / scale)) if scale.size else math.nan
     ct_j = ct
 
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
     i = int(np.argmax(d0))
     m = ended[i]
-    ax = axes[0, 0]
-    ax.plot(t[m], d[i, m], lw=2, label="simulated d(t) (RK4)")
-    ax.plot(t[m], closed[i, m], "k--", lw=1, label=r"closed form $d_0/(1+|v_0|t/d_0)$")
-    ax.axhline(cfg.target_radius, color="tab:green", lw=1, ls=":", label="target radius")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("distance to target")
-    ax.set_title(f"Claim 1 + closed form (max rel. error {closed_err:.1e})")
-    ax.legend(fontsize=8)
-    ax = axes[0, 1]
-    ax.semilogy(t_long, d_long, label="d(t)")
-    ax.semilogy(t_long, abs(cfg.v0) * (d_long / d0[0]) ** 2, label="v(t)")
-    ax.set_xlabel("t (s)")
-    ax.set_title(f"Claim 3: v(T)/|v0| = {v_end / abs(cfg.v0):.1e} (tiny target)")
-    ax.legend(fontsize=8)
-    ax = axes[1, 0]
-    for j in range(min(8, len(clutter.start))):
-        live_j = np.asarray(ro.time)[j] >= ct
-        ax.semilogy(ct[live_j], L[j, live_j], lw=1)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel(r"$L = v^2/2$")
-    ax.set_title(f"Theorem 1: L non-increasing in {100 * theorem1_rate:.1f} % of episodes")
-    ax = axes[1, 1]
     m_j = np.concatenate([[True], lj])
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = dl_exact / without
-    ax.plot(ct_j[m_j], ratio[m_j], lw=2.5, label=r"$\dot L_{\mathrm{exact}}$ / paper's $\dot L$ (jvp along f)")
-    ax.plot(ct_j[m_j], np.cos(eps_j)[m_j], "k--", lw=1, label=r"$\cos\varepsilon$")
-    ax.axhline(1.0, color="tab:red", ls=":", lw=1.5, label="paper's Theorem 1 (ratio 1)")
-    ax.set_xlabel("t (s)")
-    ax.set_ylim(-0.05, 1.1)
-    ax.set_title(f"L' needs cos ε (max error with it {err_with:.1e})")
-    ax.legend(fontsize=8)
-    for a in axes.flat:
-        a.grid(alpha=0.3)
-    fig.tight_layout()
+    live_runs = [np.asarray(ro.time)[j] >= ct for j in range(min(8, len(clutter.start)))]
+    fig = claims_figure(
+        closed_form=(t[m], d[i, m], closed[i, m]),
+        target_radius=cfg.target_radius,
+        closed_error=closed_err,
+        tiny_target=(t_long, d_long, abs(cfg.v0) * (d_long / d0[0]) ** 2),
+        speed_ratio=v_end / abs(cfg.v0),
+        lyapunov=[(ct[live_j], L[j, live_j]) for j, live_j in enumerate(live_runs)],
+        monotone_rate=theorem1_rate,
+        rate_ratio=(ct_j[m_j], ratio[m_j], np.cos(eps_j)[m_j]),
+        rate_error=err_with,
+    )
     save_figure(fig, out / "claims.png")
-    plt.close(fig)
 
     claims = {
         "lemma1_straight_line": {"held": lemma1 < 1e-4, "max_perpendicular_over_d0": lemma1, "episodes": n},
@@ -778,7 +760,7 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
             "rows": [rows[(robot, n)] for n in order],
         }
     results["arm"].update(r1=arm.r1, r_max=arm.r_max, base=list(arm.base))
-    plot_history(
+    plot_training_history(
         learned["history"],
         fig_dir / "training_loss.png",
         title=f"ANN1 + ANN2, width {pr.width}, {pr.encoding} encoding",
@@ -793,7 +775,7 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
             log.timings[f"rules/{label}: evaluate_suite {name}"] = sec
     key_info = {"seed": seed, "fold_in": names.index("suites")}
     results["rules_fail"] = rules_fail_results(stall[3], merged, theorem1, pr.n_suite, key_info, tuned_sha)
-    stall_fig = plot.stall_figure(
+    stall_fig = stall_figure(
         stall[0], stall[2], stall[1], title="The paper's rules stall before a target near an obstacle"
     )
     save_figure(stall_fig, fig_dir / "stall.png")
@@ -887,8 +869,8 @@ def _figure_setups(cfg: SimConfig) -> dict:
     """Fig. 7 (point mass) and Fig. 9 (arm) scenarios: workspaces, config and robot."""
     setups = {}
     for fig_name, scen, ws, arm in (
-        ("fig7", plot.fig7_scenarios(cfg), plot.fig7_workspaces(cfg), None),
-        ("fig9", plot.fig9_scenarios(cfg), plot.fig9_workspaces(cfg), plot.fig9_arm()),
+        ("fig7", fig7_scenarios(cfg), fig7_workspaces(cfg), None),
+        ("fig9", fig9_scenarios(cfg), fig9_workspaces(cfg), fig9_arm()),
     ):
         c = cfg.replace(steps=horizon_steps(ws, cfg, 3.0, multiple=10), save_every=10)
         setups[fig_name] = (scen, ws, c, arm)
@@ -907,19 +889,16 @@ def _figure_rollouts(figs: dict, controllers: dict, log) -> dict:
 
 def _draw_figures(out: Path, figs: dict, outs: dict, results: dict) -> None:
     """Draws the scenario figures (teacher, MLP, APF) and records each episode's status."""
-    import matplotlib.pyplot as plt
-
     for fig_name, (scen, ws, c, arm) in figs.items():
         runs = {label: outs[fig_name][label] for label in ("teacher", "mlp", "apf")}
         results[fig_name] = {}
         for i, (name, sc) in enumerate(scen.items()):
             title = f"{name}: start {sc.start} → target {sc.target}"
             if arm is None:
-                fig = plot.scenario_figure(ws, runs, c, index=i, title=title)
+                fig = scenario_figure(ws, runs, c, index=i, title=title)
             else:
-                fig = plot.arm_figure(ws, runs, arm, c, index=i, title=title)
+                fig = arm_figure(ws, runs, arm, c, index=i, title=title)
             save_figure(fig, out / "figures" / f"{name}.png")
-            plt.close(fig)
             results[fig_name][name] = {
                 "start": list(sc.start),
                 "target": list(sc.target),

@@ -1,12 +1,9 @@
 """Result files, written atomically (a temporary file, then a rename).
 
-Every writer here goes through `atomic_write`: the data is written to a hidden
-temporary file in the target's directory, flushed and fsync'ed, then moved over
-the target with `os.replace` (atomic on POSIX and Windows for one file system),
-and finally the directory is fsync'ed so the rename itself is durable. A reader
-therefore sees either the old file or the complete new one, never a partial
-file; if writing fails, the temporary file is removed and the target is left as
-it was.
+Every writer here goes through `jaxnav._files.atomic_write` (re-exported here): the
+data is written to a hidden temporary file in the target's directory, fsync'ed and
+renamed over the target, so a reader sees either the old file or the complete new
+one, never a partial file; if writing fails, the target is left as it was.
 
 Formats:
     JSON: `write_json` / `read_json`. NaN and infinities become `null` (strict
@@ -14,7 +11,7 @@ Formats:
     NPZ: `save_npz` / `load_npz` (`np.savez`, loaded with `allow_pickle=False`),
         and `save_episodes` / `load_episodes` for `jaxnav.Episodes`.
     CSV: `write_csv`, rows of mappings or sequences.
-    PNG (any matplotlib format): `save_figure`.
+    PNG (any matplotlib format): `save_figure` (from `jaxnav._files`).
 
 Before any work, every command calls `probe_output` on its output directory or
 file: it creates the directory and writes and removes a probe file there, so that an
@@ -30,65 +27,14 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from jaxnav._errors import JaxnavError
+from jaxnav._files import atomic_write as atomic_write, save_figure as save_figure
 from jaxnav.sim._metrics import Episodes
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)  # the only portable way to read it is to set it
-    os.umask(mask)
-    return mask
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Makes a rename in `directory` durable; a no-op where directories cannot be opened."""
-    with contextlib.suppress(OSError):
-        fd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
-    """Writes a file atomically.
-
-    Args:
-        path: the target file; its directory must exist.
-        write: `write(f)` writes the whole content to the open file object `f`.
-        binary: open the temporary file in binary (default) or text mode (UTF-8,
-            newline translation off, as the csv module wants).
-
-    Returns:
-        The target path.
-
-    Raises:
-        Whatever `write` raises, or OSError; the target is then left untouched and
-        no temporary file remains.
-    """
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        mode = "wb" if binary else "w"
-        kwargs = {} if binary else dict(encoding="utf-8", newline="")
-        with os.fdopen(fd, mode, **kwargs) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(directory)
-    return path
 
 
 def _first_non_dir(path: Path) -> Path | None:
@@ -288,13 +234,3 @@ def write_csv(path, rows: Iterable, fieldnames: Sequence[str] | None = None) -> 
         writer.writerows(rows)
     text = buf.getvalue()
     return atomic_write(path, lambda f: f.write(text), binary=False)
-
-
-# ----------------------------------------------------------------------------- figures
-
-
-def save_figure(fig, path, *, dpi: int = 150, **savefig_kwargs) -> Path:
-    """Saves a matplotlib figure atomically; the format follows the suffix (default PNG)."""
-    path = Path(path)
-    fmt = path.suffix.lstrip(".").lower() or "png"
-    return atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=dpi, **savefig_kwargs))

@@ -1,4 +1,4 @@
-"""Hyperparameter sweeps that compile once, resume after a crash and plot themselves.
+"""Hyperparameter sweeps that compile once and resume after a crash (figures: `jaxnav.viz`).
 
 Every swept value is a traced leaf (of `SimConfig`, of the controller) or changes
 only the workspaces' contents; obstacle counts are padded to the largest one
@@ -24,7 +24,7 @@ import numpy as np
 from jaxnav._checks import check_count
 from jaxnav._errors import JaxnavError
 from jaxnav.runs._evaluate import _final_batch, evaluate
-from jaxnav.runs._io import read_json, save_figure, write_csv, write_json
+from jaxnav.runs._io import read_json, write_csv, write_json
 from jaxnav.runs._resume import evaluate_resumable, fingerprint
 from jaxnav.sim._config import SimConfig, horizon_steps
 from jaxnav.sim._workspace import WorkspaceConfig, pad_obstacles, sample_workspaces
@@ -232,113 +232,3 @@ class _ChunkProgress:
     def __call__(self, done, total):
         dt = time.perf_counter() - self.t0
         print(f"sweep:     {done:,}/{total:,} episodes, {dt:.1f} s", file=sys.stderr, flush=True)
-
-
-def _slice(rows: list, fixed: dict) -> list:
-    return [r for r in rows if all(r.get(k) == v for k, v in fixed.items())]
-
-
-def _base_values(rows: list, vary: Sequence[str]) -> dict:
-    """The first value of every swept key not in `vary` (the slice a plot shows)."""
-    keys = [k for k in rows[0] if k in SIM_KEYS + WS_KEYS or k not in _SUMMARY_KEYS]
-    keys = [k for k in keys if k not in vary and k not in ("controller", "steps")]
-    return {k: rows[0][k] for k in keys}
-
-
-_SUMMARY_KEYS = {
-    "n",
-    "success_rate",
-    "success_ci95",
-    "collision_rate",
-    "collision_ci95",
-    "out_of_bounds_rate",
-    "out_of_bounds_ci95",
-    "joint_limit_rate",
-    "joint_limit_ci95",
-    "timeout_rate",
-    "timeout_ci95",
-    "numerical_rate",
-    "numerical_ci95",
-    "time_ratio_median",
-    "path_length_ratio_median",
-    "min_clearance_min",
-    "min_clearance_median",
-    "lyapunov_monotone_rate",
-    "lyapunov_tolerance",
-    "final_distance_median",
-}
-
-
-def plot_success_vs(rows: list, x: str = "n_obstacles", path=None):
-    """Success rate with its 95 % interval against `x`, one line per controller.
-
-    Other swept values are held at their first grid value (stated in the title).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    fixed = _base_values(rows, [x])
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    markers, styles = "osD^v<>", ("-", "--", "-.", ":")
-    for j, name in enumerate(dict.fromkeys(r["controller"] for r in rows)):
-        sel = sorted(_slice(rows, {**fixed, "controller": name}), key=lambda r: r[x])
-        if not sel:
-            continue
-        xs = [r[x] for r in sel]
-        ys = np.array([r["success_rate"] for r in sel]) * 100
-        lo = ys - np.array([r["success_ci95"][0] for r in sel]) * 100
-        hi = np.array([r["success_ci95"][1] for r in sel]) * 100 - ys
-        ax.errorbar(xs, ys, yerr=[lo, hi], marker=markers[j % 7], ls=styles[j % 4], capsize=3, label=name, alpha=0.85)
-    ax.set_xlabel(x.replace("_", " "))
-    if all(float(r[x]).is_integer() for r in rows if isinstance(r[x], (int, float))):
-        ax.xaxis.get_major_locator().set_params(integer=True)
-    ax.set_ylabel("success rate (%), 95 % Wilson interval")
-    ax.set_title(", ".join(f"{k}={v}" for k, v in fixed.items()) or "success rate", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    if path is not None:
-        save_figure(fig, path)
-    return fig
-
-
-def plot_heatmap(rows: list, x: str, y: str, controller: str, field: str = "success_rate", path=None):
-    """A heatmap of `field` over two swept keys for one controller (others at their first value)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    fixed = {**_base_values(rows, [x, y]), "controller": controller}
-    sel = _slice(rows, fixed)
-    xs = sorted({r[x] for r in sel})
-    ys = sorted({r[y] for r in sel})
-    grid = np.full((len(ys), len(xs)), np.nan)
-    for r in sel:
-        v = r[field]
-        grid[ys.index(r[y]), xs.index(r[x])] = np.nan if v is None else v
-    fig, ax = plt.subplots(figsize=(5.6, 4.4))
-    im = ax.imshow(grid * 100 if field.endswith("_rate") else grid, origin="lower", cmap="viridis", aspect="auto")
-    ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
-    ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
-    ax.set_xlabel(x.replace("_", " "))
-    ax.set_ylabel(y.replace("_", " "))
-    for (j, i), v in np.ndenumerate(grid):
-        if np.isfinite(v):
-            ax.text(
-                i,
-                j,
-                f"{100 * v:.1f}" if field.endswith("_rate") else f"{v:.3g}",
-                ha="center",
-                va="center",
-                color="w",
-                fontsize=8,
-            )
-    fig.colorbar(im, ax=ax, label=field.replace("_", " ") + (" (%)" if field.endswith("_rate") else ""))
-    ax.set_title(f"{controller}: " + ", ".join(f"{k}={v}" for k, v in fixed.items() if k != "controller"), fontsize=9)
-    fig.tight_layout()
-    if path is not None:
-        save_figure(fig, path)
-    return fig
