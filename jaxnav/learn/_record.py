@@ -18,6 +18,12 @@ slider's value is the right-turn amount `s` in [-1, 1] and `eps = -s * eps_max`.
 The class holds all its state in attributes and works under any matplotlib
 backend, so a test can drive it headless under Agg: set the slider
 (`set_slider`), call `step()`, then `save()`.
+
+Unlike the figures of `jaxnav.viz`, which are plain `matplotlib.figure.Figure`
+objects, the recorder uses pyplot: it needs an interactive window with a live
+timer, widgets and key events, which only pyplot's figure manager gives. Without
+`fig`, it makes its window with `pyplot.figure`, and `show()` runs pyplot's event
+loop; it never changes the backend (it asks for an interactive one instead).
 """
 
 from __future__ import annotations
@@ -81,7 +87,8 @@ class SliderRecorder:
         deadband: slider deflections below this share of `eps_max` count as "no turn".
         keep_failed: keep the samples of episodes that collided, left the
             workspace or timed out (default: only successful demonstrations).
-        fig: an existing matplotlib figure to draw in (default a new pyplot figure).
+        fig: an existing matplotlib figure to draw in (default a new pyplot figure: the
+            window needs pyplot's figure manager for its timer, widgets and key events).
 
     Attributes:
         episode: index of the current workspace.

@@ -16,7 +16,15 @@ from matplotlib.patches import Circle, Patch
 from jaxnav._errors import JaxnavError
 from jaxnav.sim._config import SimConfig
 from jaxnav.sim._workspace import Workspace
-from jaxnav.viz._style import as_dict, controller_style, new_axes, valid_steps
+from jaxnav.viz._style import (
+    as_dict,
+    controller_style,
+    episode_curves,
+    new_axes,
+    panel_and_pair,
+    panel_grid,
+    valid_steps,
+)
 from jaxnav.viz._workspace import legend_handles, plot_path, plot_workspace
 
 SINGULARITY_STYLE = dict(facecolor="#e6e0f5", edgecolor="slateblue", hatch="////", linewidth=1.0)
@@ -220,41 +228,36 @@ def plot_joints(out, index=0, axes=None, *, arm=None, instants: int = 6):
         axes = new_axes((5.0, 5.4), 2, 1, sharex=True)
     ax_r, ax_p = axes
     indices = [index] if np.ndim(index) == 0 else list(index)
-    for i, (label, o) in enumerate(as_dict(out).items()):
+    for i, o, b, n, t, lab, style in episode_curves(out, indices, "arm"):
         joints = _require_joints(o, "plot_joints")
-        style = controller_style(i)
-        for j, b in enumerate(indices):
-            n = valid_steps(o, b)
-            t = np.asarray(o.times)[:n]
-            lab = (label or "arm") if j == 0 else None
-            ax_r.plot(t, joints[b, :n, 0], linewidth=1.5, label=lab, **style)
-            ax_p.plot(t, joints[b, :n, 1], linewidth=1.5, label=lab, **style)
-            if len(indices) > 1:  # which curve is which workspace
+        ax_r.plot(t, joints[b, :n, 0], linewidth=1.5, label=lab, **style)
+        ax_p.plot(t, joints[b, :n, 1], linewidth=1.5, label=lab, **style)
+        if len(indices) > 1:  # which curve is which workspace
+            for ax, c in ((ax_r, 0), (ax_p, 1)):
+                ax.annotate(
+                    f"{b}",
+                    (t[-1], joints[b, n - 1, c]),
+                    xytext=(3, 0),
+                    textcoords="offset points",
+                    fontsize=7,
+                    color=style["color"],
+                    va="center",
+                )
+        if i == 0 and instants and len(indices) == 1:
+            ks = arm_instants(o, b, instants)
+            for a, k in zip(_alphas(len(ks)), ks):
                 for ax, c in ((ax_r, 0), (ax_p, 1)):
-                    ax.annotate(
-                        f"{b}",
-                        (t[-1], joints[b, n - 1, c]),
-                        xytext=(3, 0),
-                        textcoords="offset points",
-                        fontsize=7,
-                        color=style["color"],
-                        va="center",
+                    ax.plot(
+                        [t[k]],
+                        [joints[b, k, c]],
+                        marker="o",
+                        markersize=5,
+                        color="darkcyan",
+                        alpha=a,
+                        markeredgecolor="0.15",
+                        linestyle="none",
+                        zorder=5,
                     )
-            if i == 0 and instants and len(indices) == 1:
-                ks = arm_instants(o, b, instants)
-                for a, k in zip(_alphas(len(ks)), ks):
-                    for ax, c in ((ax_r, 0), (ax_p, 1)):
-                        ax.plot(
-                            [t[k]],
-                            [joints[b, k, c]],
-                            marker="o",
-                            markersize=5,
-                            color="darkcyan",
-                            alpha=a,
-                            markeredgecolor="0.15",
-                            linestyle="none",
-                            zorder=5,
-                        )
     if arm is not None:
         # The stroke's limits, dashed; r_max only where it does not flatten the curves to nothing.
         r_max = float(arm.r_max)
@@ -277,11 +280,7 @@ def arm_figure(
     ws: Workspace, out, arm, cfg: SimConfig, *, index: int = 0, instants: int = 6, title: str = ""
 ) -> Figure:
     """One arm episode: the Fig. 9-style panel (`plot_arm`) on the left, `r(t)` and `psi(t)` on the right."""
-    fig = Figure(figsize=(12.0, 6.8), layout="constrained")
-    gs = fig.add_gridspec(2, 2, width_ratios=(1.5, 1.0))
-    ax_arm = fig.add_subplot(gs[:, 0])
-    ax_r = fig.add_subplot(gs[0, 1])
-    ax_p = fig.add_subplot(gs[1, 1], sharex=ax_r)
+    fig, ax_arm, (ax_r, ax_p) = panel_and_pair((12.0, 6.8), 1.5)
     plot_arm(ws, out, arm, cfg, index, instants, ax_arm, legend=False)
     plot_joints(out, index, (ax_r, ax_p), arm=arm, instants=instants)
     handles = _arm_legend_handles(arm, cfg) + legend_handles(out, cfg, [index])
@@ -296,17 +295,10 @@ def arm_grid_figure(
 ) -> Figure:
     """Several arm episodes: one `plot_arm` panel each, then `r(t)` and `psi(t)` of all of them."""
     indices = list(range(ws.batch_size)) if indices is None else list(indices)
-    cols = int(np.ceil(np.sqrt(len(indices))))
-    rows = -(-len(indices) // cols)
-    fig = Figure(figsize=(4.2 * cols + 2.8, 3.6 * rows + 3.0), layout="constrained")
-    gs = fig.add_gridspec(rows + 1, 2 * cols, height_ratios=(1.0,) * rows + (0.85,))
-    for k, b in enumerate(indices):
-        r, c = divmod(k, cols)
-        ax = fig.add_subplot(gs[r, 2 * c : 2 * c + 2])
+    fig, panels, (ax_r, ax_p) = panel_grid(len(indices), (4.2, 3.6), (2.8, 3.0))
+    for ax, b in zip(panels, indices):
         plot_arm(ws, out, arm, cfg, b, instants, ax, legend=False, times=False)
         ax.set_title(f"workspace {b}", fontsize="small")
-    ax_r = fig.add_subplot(gs[rows, :cols])
-    ax_p = fig.add_subplot(gs[rows, cols:])
     plot_joints(out, indices, (ax_r, ax_p), arm=arm, instants=0)
     ax_r.set_xlabel("time $t$ (s)")
     handles = _arm_legend_handles(arm, cfg) + legend_handles(out, cfg, indices)

@@ -12,6 +12,7 @@ from collections.abc import Mapping
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from jaxnav.sim._status import Status
 
@@ -68,3 +69,78 @@ def new_axes(figsize: tuple[float, float], nrows: int = 1, ncols: int = 1, **sub
         One `Axes` for a 1 x 1 grid, else the array of them, as `Figure.subplots` returns.
     """
     return Figure(figsize=figsize, layout="constrained").subplots(nrows, ncols, **subplots_kwargs)
+
+
+def disk_handle(facecolor, edgecolor, label: str) -> Line2D:
+    """A legend entry for a disk: a round marker with the disk's fill and outline colours."""
+    return Line2D(
+        [],
+        [],
+        marker="o",
+        markersize=10,
+        markerfacecolor=facecolor,
+        markeredgecolor=edgecolor,
+        linestyle="none",
+        label=label,
+    )
+
+
+def panel_and_pair(figsize: tuple[float, float], width_ratio: float):
+    """A new `Figure` with one tall panel on the left and two stacked axes on the right.
+
+    Args:
+        figsize: `(width, height)` in inches.
+        width_ratio: the left panel's width over the right column's.
+
+    Returns:
+        `(fig, ax_left, (ax_top, ax_bottom))`; the bottom axes share the top one's x axis.
+    """
+    fig = Figure(figsize=figsize, layout="constrained")
+    gs = fig.add_gridspec(2, 2, width_ratios=(width_ratio, 1.0))
+    left = fig.add_subplot(gs[:, 0])
+    top = fig.add_subplot(gs[0, 1])
+    bottom = fig.add_subplot(gs[1, 1], sharex=top)
+    return fig, left, (top, bottom)
+
+
+def panel_grid(count: int, panel: tuple[float, float], margin: tuple[float, float]):
+    """A new `Figure` with `count` panels in a near-square grid and two wide axes below them.
+
+    Args:
+        count: the number of panels, filled row by row.
+        panel: `(width, height)` of one panel, inches.
+        margin: `(width, height)` added for the bottom row and the legend, inches.
+
+    Returns:
+        `(fig, panels, (ax_left, ax_right))`: the `count` panel axes in order, and the
+        two axes that share the bottom row.
+    """
+    cols = int(np.ceil(np.sqrt(count)))
+    rows = -(-count // cols)
+    fig = Figure(figsize=(panel[0] * cols + margin[0], panel[1] * rows + margin[1]), layout="constrained")
+    gs = fig.add_gridspec(rows + 1, 2 * cols, height_ratios=(1.0,) * rows + (0.85,))
+    panels = []
+    for k in range(count):
+        r, c = divmod(k, cols)
+        panels.append(fig.add_subplot(gs[r, 2 * c : 2 * c + 2]))
+    return fig, panels, (fig.add_subplot(gs[rows, :cols]), fig.add_subplot(gs[rows, cols:]))
+
+
+def episode_curves(out, indices, default_label: str):
+    """The curves to draw for every controller and episode, up to each episode's end.
+
+    Args:
+        out: a `RolloutOutput` or a mapping `label -> RolloutOutput`.
+        indices: the episodes, each drawn once per controller.
+        default_label: the legend label of an unnamed controller.
+
+    Yields:
+        `(i, o, b, n, t, label, style)`: the controller's position `i` and output `o`,
+        the episode `b`, its saved instants `n`, their times `t [n]` (seconds), the
+        legend label (on the controller's first episode only, else None) and its line style.
+    """
+    for i, (label, o) in enumerate(as_dict(out).items()):
+        style = controller_style(i)
+        for j, b in enumerate(indices):
+            n = valid_steps(o, b)
+            yield i, o, b, n, np.asarray(o.times)[:n], (label or default_label) if j == 0 else None, style

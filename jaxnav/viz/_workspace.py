@@ -17,7 +17,18 @@ from matplotlib.patches import Circle, Rectangle
 from jaxnav.sim._config import SimConfig
 from jaxnav.sim._status import Status
 from jaxnav.sim._workspace import Workspace
-from jaxnav.viz._style import STATUS_STYLE, as_dict, controller_style, new_axes, speed_from_positions, valid_steps
+from jaxnav.viz._style import (
+    STATUS_STYLE,
+    as_dict,
+    controller_style,
+    disk_handle,
+    episode_curves,
+    new_axes,
+    panel_and_pair,
+    panel_grid,
+    speed_from_positions,
+    valid_steps,
+)
 
 
 def plot_workspace(ax, ws: Workspace, cfg: SimConfig, index: int = 0, *, legend_items: bool = True):
@@ -45,26 +56,8 @@ def plot_workspace(ax, ws: Workspace, cfg: SimConfig, index: int = 0, *, legend_
 def _workspace_legend_handles(cfg: SimConfig) -> list:
     return [
         Line2D([], [], marker="^", color="black", linestyle="none", label="start"),
-        Line2D(
-            [],
-            [],
-            marker="o",
-            markersize=10,
-            markerfacecolor="gold",
-            markeredgecolor="darkgoldenrod",
-            linestyle="none",
-            label=f"target ($r_T$ = {float(cfg.target_radius):g})",
-        ),
-        Line2D(
-            [],
-            [],
-            marker="o",
-            markersize=10,
-            markerfacecolor="0.55",
-            markeredgecolor="0.25",
-            linestyle="none",
-            label=f"obstacle (dotted: + $r_t$ = {float(cfg.robot_radius):g})",
-        ),
+        disk_handle("gold", "darkgoldenrod", f"target ($r_T$ = {float(cfg.target_radius):g})"),
+        disk_handle("0.55", "0.25", f"obstacle (dotted: + $r_t$ = {float(cfg.robot_radius):g})"),
     ]
 
 
@@ -165,15 +158,10 @@ def plot_speed_lyapunov(ws: Workspace, out, cfg: SimConfig, axes=None, *, index=
     ax_v, ax_l = axes
     indices = [index] if np.ndim(index) == 0 else list(index)
     v0 = float(cfg.v0)
-    for i, (label, o) in enumerate(as_dict(out).items()):
-        style = controller_style(i)
-        for j, b in enumerate(indices):
-            n = valid_steps(o, b)
-            t = np.asarray(o.times)[:n]
-            v = speed_from_positions(np.asarray(o.positions)[b, :n], np.asarray(ws.target)[b], v0)
-            lab = (label or "from path") if j == 0 else None
-            ax_v.plot(t, v, linewidth=1.4, label=lab, **style)
-            ax_l.plot(t, 0.5 * v**2, linewidth=1.4, label=lab, **style)
+    for _, o, b, n, t, lab, style in episode_curves(out, indices, "from path"):
+        v = speed_from_positions(np.asarray(o.positions)[b, :n], np.asarray(ws.target)[b], v0)
+        ax_v.plot(t, v, linewidth=1.4, label=lab, **style)
+        ax_l.plot(t, 0.5 * v**2, linewidth=1.4, label=lab, **style)
     if reference:
         b = indices[0]
         d0 = float(np.linalg.norm(np.asarray(ws.target)[b] - np.asarray(ws.start)[b]))
@@ -194,11 +182,7 @@ def plot_speed_lyapunov(ws: Workspace, out, cfg: SimConfig, axes=None, *, index=
 
 def scenario_figure(ws: Workspace, out, cfg: SimConfig, *, index: int = 0, title: str = "") -> Figure:
     """One workspace: trajectories on the left, `v(t)` and `L(t)` stacked on the right."""
-    fig = Figure(figsize=(11.0, 5.6), layout="constrained")
-    gs = fig.add_gridspec(2, 2, width_ratios=(1.45, 1.0))
-    ax_traj = fig.add_subplot(gs[:, 0])
-    ax_v = fig.add_subplot(gs[0, 1])
-    ax_l = fig.add_subplot(gs[1, 1], sharex=ax_v)
+    fig, ax_traj, (ax_v, ax_l) = panel_and_pair((11.0, 5.6), 1.45)
     plot_trajectories(ws, out, cfg, ax_traj, index=index)
     plot_speed_lyapunov(ws, out, cfg, (ax_v, ax_l), index=index)
     if title:
@@ -209,17 +193,10 @@ def scenario_figure(ws: Workspace, out, cfg: SimConfig, *, index: int = 0, title
 def grid_figure(ws: Workspace, out, cfg: SimConfig, *, indices=None, title: str = "") -> Figure:
     """Several workspaces: one trajectory panel each, then `v(t)` and `L(t)` of all of them."""
     indices = list(range(ws.batch_size)) if indices is None else list(indices)
-    cols = int(np.ceil(np.sqrt(len(indices))))
-    rows = -(-len(indices) // cols)
-    fig = Figure(figsize=(4.0 * cols + 2.6, 3.5 * rows + 3.0), layout="constrained")
-    gs = fig.add_gridspec(rows + 1, 2 * cols, height_ratios=(1.0,) * rows + (0.85,))
-    for k, b in enumerate(indices):
-        r, c = divmod(k, cols)
-        ax = fig.add_subplot(gs[r, 2 * c : 2 * c + 2])
+    fig, panels, (ax_v, ax_l) = panel_grid(len(indices), (4.0, 3.5), (2.6, 3.0))
+    for ax, b in zip(panels, indices):
         plot_trajectories(ws, out, cfg, ax, index=b, legend=False)
         ax.set_title(f"workspace {b}", fontsize="small")
-    ax_v = fig.add_subplot(gs[rows, :cols])
-    ax_l = fig.add_subplot(gs[rows, cols:])
     plot_speed_lyapunov(ws, out, cfg, (ax_v, ax_l), index=indices, reference=False)
     ax_v.set_xlabel("time $t$ (s)")
     fig.legend(handles=legend_handles(out, cfg, indices), loc="outside right upper", fontsize="small")
