@@ -56,7 +56,6 @@ from jaxnav.runs._suites import (
 from jaxnav.sim._config import SimConfig, horizon_steps
 from jaxnav.sim._controllers import APFController, StraightController, TeacherController
 from jaxnav.sim._metrics import LYAPUNOV_TOL, Summary
-from jaxnav.sim._robots import RPArm
 from jaxnav.sim._status import Status
 from jaxnav.sim._workspace import WorkspaceConfig, make_workspaces, sample_workspaces
 from jaxnav.viz._arm import arm_figure
@@ -706,7 +705,7 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
         "sim_config": {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)},
         "workspace_config": dataclasses.asdict(ws_cfg),
     }
-    arm = RPArm(r1=5.0, r_max=30.0, base=(0.0, 0.0))
+    arm = fig9_arm()  # the paper's arm, anchored at the corner origin
     # The evaluation workspaces, drawn once and shared by both lanes.
     ws = sample_workspaces(keys["eval"], pr.n_eval, ws_cfg)
     ws_arm = sample_workspaces(keys["arm"], pr.n_eval, ws_cfg, arm=arm)
