@@ -1,5 +1,6 @@
-"""Learning curves: the per-epoch losses of supervised training and the per-iteration loss and
-gradient norm of fine-tuning. Both draw on a new `matplotlib.figure.Figure` (no pyplot)."""
+"""Curves: the per-epoch losses of supervised training, the per-iteration loss and gradient
+norm of fine-tuning, and the checks of the paper's claims along simulated episodes. Each
+draws on a new `matplotlib.figure.Figure` (no pyplot)."""
 
 from __future__ import annotations
 
