@@ -20,9 +20,11 @@ from jaxnav.viz._style import (
     as_dict,
     controller_style,
     episode_curves,
+    episode_indices,
     new_axes,
     panel_and_pair,
     panel_grid,
+    stacked_pair,
     valid_steps,
 )
 from jaxnav.viz._workspace import legend_handles, plot_path, plot_workspace
@@ -224,10 +226,8 @@ def plot_joints(out, index=0, axes=None, *, arm=None, instants: int = 6):
     Returns:
         The two axes.
     """
-    if axes is None:
-        axes = new_axes((5.0, 5.4), 2, 1, sharex=True)
-    ax_r, ax_p = axes
-    indices = [index] if np.ndim(index) == 0 else list(index)
+    ax_r, ax_p = axes = stacked_pair(axes)
+    indices = episode_indices(index)
     for i, o, b, n, t, lab, style in episode_curves(out, indices, "arm"):
         joints = _require_joints(o, "plot_joints")
         ax_r.plot(t, joints[b, :n, 0], linewidth=1.5, label=lab, **style)

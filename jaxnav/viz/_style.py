@@ -126,6 +126,16 @@ def panel_grid(count: int, panel: tuple[float, float], margin: tuple[float, floa
     return fig, panels, (fig.add_subplot(gs[rows, :cols]), fig.add_subplot(gs[rows, cols:]))
 
 
+def stacked_pair(axes=None):
+    """`axes` if given, else two stacked axes sharing x on a new 5 x 5.4 inch `Figure`."""
+    return new_axes((5.0, 5.4), 2, 1, sharex=True) if axes is None else axes
+
+
+def episode_indices(index) -> list:
+    """An episode index or a sequence of them, as a list."""
+    return [index] if np.ndim(index) == 0 else list(index)
+
+
 def episode_curves(out, indices, default_label: str):
     """The curves to draw for every controller and episode, up to each episode's end.
 

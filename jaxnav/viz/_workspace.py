@@ -23,10 +23,12 @@ from jaxnav.viz._style import (
     controller_style,
     disk_handle,
     episode_curves,
+    episode_indices,
     new_axes,
     panel_and_pair,
     panel_grid,
     speed_from_positions,
+    stacked_pair,
     valid_steps,
 )
 
@@ -153,10 +155,8 @@ def plot_speed_lyapunov(ws: Workspace, out, cfg: SimConfig, axes=None, *, index=
     Returns:
         The two axes.
     """
-    if axes is None:
-        axes = new_axes((5.0, 5.4), 2, 1, sharex=True)
-    ax_v, ax_l = axes
-    indices = [index] if np.ndim(index) == 0 else list(index)
+    ax_v, ax_l = axes = stacked_pair(axes)
+    indices = episode_indices(index)
     v0 = float(cfg.v0)
     for _, o, b, n, t, lab, style in episode_curves(out, indices, "from path"):
         v = speed_from_positions(np.asarray(o.positions)[b, :n], np.asarray(ws.target)[b], v0)
