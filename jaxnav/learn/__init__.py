@@ -11,10 +11,12 @@ from jaxnav.learn._data import (
 )
 from jaxnav.learn._finetune import (
     FinetuneConfig as FinetuneConfig,
+    FinetuneSetup as FinetuneSetup,
     batch_loss as batch_loss,
     episode_loss as episode_loss,
     finetune as finetune,
     hard_workspaces as hard_workspaces,
+    prepare_finetune as prepare_finetune,
     tune_mask as tune_mask,
 )
 from jaxnav.learn._mlp import ENCODINGS as ENCODINGS, MLPController as MLPController, encode as encode
@@ -35,6 +37,7 @@ __all__ = [
     "Dataset",
     "ENCODINGS",
     "FinetuneConfig",
+    "FinetuneSetup",
     "MLPController",
     "Net",
     "SliderRecorder",
@@ -51,6 +54,7 @@ __all__ = [
     "load_mlp",
     "mlp_apply",
     "paper_demonstrations",
+    "prepare_finetune",
     "save_dataset",
     "save_mlp",
     "teacher_demonstrations",

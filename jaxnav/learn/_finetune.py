@@ -46,13 +46,13 @@ import optax
 from jaxnav._checks import check_count
 from jaxnav._errors import JaxnavError
 from jaxnav.runs._evaluate import evaluate, evaluate_arrays
-from jaxnav.sim._config import SimConfig
+from jaxnav.sim._config import SimConfig, horizon_steps
 from jaxnav.sim._controllers import strong_leaves
 from jaxnav.sim._integrate import episode_dynamics
-from jaxnav.sim._metrics import Episodes, summarize
-from jaxnav.sim._robots import PointMass
+from jaxnav.sim._metrics import Episodes, Summary, summarize
+from jaxnav.sim._robots import PointMass, RPArm
 from jaxnav.sim._status import Status
-from jaxnav.sim._workspace import SAMPLE_BLOCK, WorkspaceConfig, sample_workspaces
+from jaxnav.sim._workspace import SAMPLE_BLOCK, Workspace, WorkspaceConfig, sample_workspaces
 
 
 @dataclasses.dataclass(frozen=True)
@@ -398,6 +398,90 @@ def hard_workspaces(controller, ws, cfg: SimConfig, robot=None, *, clearance: fl
     keep = (status == Status.COLLIDED) | ((status != Status.NUMERICAL) & (clear < clearance))
     hard = type(ws)(*(np.asarray(a)[keep] for a in ws))
     return hard, summarize(Episodes.from_arrays(arrays, float(cfg.target_radius)))
+
+
+@dataclasses.dataclass(frozen=True)
+class FinetuneSetup:
+    """The keys, workspaces and horizons of one fine-tuning run, from `prepare_finetune`.
+
+    Attributes:
+        train_key: the key of `finetune`'s training workspaces.
+        held_out: the held-out workspaces of the evaluations before and after, [N] episodes.
+        eval_cfg: the `SimConfig` of those evaluations (its horizon fixed or sized from t*).
+        val: `finetune(val=...)`: one `(Workspace, SimConfig)` pair, or None.
+        pool: `finetune(pool=...)`: the mined workspaces kept, or None when none was kept.
+        pool_kept: how many mined workspaces were kept (0 without mining).
+        pool_summary: the starting controller's `Summary` on the mined workspaces, or None.
+    """
+
+    train_key: jax.Array
+    held_out: Workspace
+    eval_cfg: SimConfig
+    val: list | None = None
+    pool: Workspace | None = None
+    pool_kept: int = 0
+    pool_summary: Summary | None = None
+
+
+def prepare_finetune(
+    controller,
+    *,
+    seed: int,
+    cfg: SimConfig,
+    ws_config: WorkspaceConfig,
+    robot=None,
+    eval_n: int,
+    eval_steps: int | None = None,
+    horizon_factor: float = 3.0,
+    val_n: int = 0,
+    pool_n: int = 0,
+    pool_clearance: float = 0.1,
+) -> FinetuneSetup:
+    """Draws the workspaces of a fine-tuning run, each set from its own key.
+
+    `split(key(seed))` gives the training key and the held-out key; the validation set
+    comes from `fold_in(held_out_key, 1)` and the mined pool from `fold_in(held_out_key, 2)`,
+    so no set overlaps another. The mined workspaces are those where `controller`
+    collides or passes within `pool_clearance` in `cfg.steps` steps (`hard_workspaces`).
+
+    Args:
+        controller: the starting controller (strongly typed leaves, see `strong_leaves`).
+        seed: the run's seed, `jax.random.key(seed)`.
+        cfg: `SimConfig` of the training episodes; the evaluations take its fields
+            but the step count.
+        ws_config: how every set is drawn.
+        robot: `PointMass` (or None) or `RPArm`; with the arm, every start and target
+            lies in its reach.
+        eval_n: held-out workspaces.
+        eval_steps: the evaluations' step count; None sizes it (and each validation
+            set's) as `horizon_factor` times the slowest obstacle-free `t*`.
+        horizon_factor: see `eval_steps`.
+        val_n: validation workspaces (0: none).
+        pool_n: workspaces to mine for the pool (0: none).
+        pool_clearance: the near-miss clearance of the mining, length.
+
+    Returns:
+        A `FinetuneSetup`.
+    """
+    arm = robot if isinstance(robot, RPArm) else None
+
+    def horizon(ws) -> SimConfig:
+        steps = eval_steps if eval_steps is not None else horizon_steps(ws, cfg, factor=horizon_factor)
+        return cfg.replace(steps=steps)
+
+    train_key, eval_key = jax.random.split(jax.random.key(seed))
+    val = None
+    if val_n:
+        vws = sample_workspaces(jax.random.fold_in(eval_key, 1), val_n, ws_config, arm=arm)
+        val = [(vws, horizon(vws))]
+    held_out = sample_workspaces(eval_key, eval_n, ws_config, arm=arm)
+    setup = FinetuneSetup(train_key=train_key, held_out=held_out, eval_cfg=horizon(held_out), val=val)
+    if not pool_n:
+        return setup
+    mined = sample_workspaces(jax.random.fold_in(eval_key, 2), pool_n, ws_config, arm=arm)
+    pool, summary = hard_workspaces(controller, mined, cfg, robot, clearance=pool_clearance)
+    kept = pool.batch_size
+    return dataclasses.replace(setup, pool=pool if kept else None, pool_kept=kept, pool_summary=summary)
 
 
 def _validate(controller, val, robot, history, iteration, progress) -> tuple:

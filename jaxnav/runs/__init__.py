@@ -3,7 +3,10 @@ multi-process runs, parameter sweeps, the named hard-world suites and result fil
 """
 
 from jaxnav.runs._distributed import (
+    allgather as allgather,
     evaluate_distributed as evaluate_distributed,
+    gather_workspaces as gather_workspaces,
+    horizon_pairs as horizon_pairs,
     initialize as initialize,
     set_cpu_devices as set_cpu_devices,
 )
@@ -28,7 +31,12 @@ from jaxnav.runs._suites import (
     sign_test_table as sign_test_table,
     suite_table as suite_table,
 )
-from jaxnav.runs._sweep import SweepResult as SweepResult, expand_grid as expand_grid, sweep as sweep
+from jaxnav.runs._sweep import (
+    SweepResult as SweepResult,
+    check_grid as check_grid,
+    expand_grid as expand_grid,
+    sweep as sweep,
+)
 from jaxnav.sim._metrics import EPISODE_FIELDS as EPISODE_FIELDS
 
 __all__ = [
@@ -41,13 +49,17 @@ __all__ = [
     "Suite",
     "SuiteResult",
     "SweepResult",
+    "allgather",
+    "check_grid",
     "evaluate",
     "evaluate_arrays",
     "evaluate_distributed",
     "evaluate_resumable",
     "evaluate_suite",
     "expand_grid",
+    "gather_workspaces",
     "get_suite",
+    "horizon_pairs",
     "initialize",
     "load_episodes",
     "paired_sign_test",

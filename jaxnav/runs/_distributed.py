@@ -22,7 +22,7 @@ import numpy as np
 from jaxnav._errors import JaxnavError
 from jaxnav.runs._evaluate import CHUNK_SIZE, evaluate_arrays
 from jaxnav.sim._metrics import EPISODE_FIELDS, LYAPUNOV_TOL, Episodes, Summary, summarize
-from jaxnav.sim._workspace import WorkspaceConfig, sample_workspaces
+from jaxnav.sim._workspace import Workspace, WorkspaceConfig, sample_workspaces
 
 
 def initialize(coordinator: str | None = None, num_processes: int | None = None, process_id: int | None = None):
@@ -52,6 +52,45 @@ def allgather_episodes(arrays: dict) -> dict:
     from jax.experimental import multihost_utils
 
     return {k: np.asarray(multihost_utils.process_allgather(np.asarray(arrays[k]))).reshape(-1) for k in EPISODE_FIELDS}
+
+
+def allgather(a: np.ndarray) -> np.ndarray:
+    """Every process's `a` (the same shape on all), concatenated along the first axis in process order.
+
+    Booleans travel as uint8 and come back as booleans. With one process, `a` itself.
+    """
+    if jax.process_count() == 1:
+        return a
+    from jax.experimental import multihost_utils
+
+    dtype = a.dtype
+    g = np.asarray(multihost_utils.process_allgather(a.astype(np.uint8) if dtype == np.bool_ else a))
+    return g.astype(dtype).reshape((-1,) + a.shape[1:])
+
+
+def gather_workspaces(local: Workspace) -> Workspace:
+    """Every process's share of workspaces (from `process_share`), joined in process order."""
+    return Workspace(*(allgather(np.asarray(leaf)) for leaf in local))
+
+
+def horizon_pairs(local: Workspace) -> Workspace:
+    """The farthest start-target pair of every process's share, as a `Workspace` of P episodes.
+
+    The slowest obstacle-free `t*` grows with the start-target distance, so
+    `horizon_steps(horizon_pairs(local), cfg, factor)` is, on every process, the horizon
+    that one process would choose for the whole batch, while only P pairs travel.
+    Only `start` and `target` are set; the obstacle fields are None.
+
+    Args:
+        local: this process's share, start and target of shape [B, 2].
+
+    Returns:
+        A `Workspace` with `start` and `target` of shape [P, 2].
+    """
+    start, target = np.asarray(local.start), np.asarray(local.target)
+    far = int(np.argmax(np.linalg.norm(target - start, axis=-1)))
+    pairs = allgather(np.concatenate([start[far], target[far]])).reshape(-1, 4)
+    return Workspace(pairs[:, :2], pairs[:, 2:], None, None, None, None)
 
 
 def evaluate_distributed(

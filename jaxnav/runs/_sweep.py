@@ -62,6 +62,43 @@ def _ws_config(base: WorkspaceConfig, point: dict) -> WorkspaceConfig:
     return dataclasses.replace(base, **changes)
 
 
+def _axis_value(v) -> str:
+    if isinstance(v, (tuple, list)):
+        return ":".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v)
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def check_grid(
+    grid: Mapping[str, Sequence], ws_config: WorkspaceConfig | None = None, *, names: Mapping[str, str] | None = None
+) -> None:
+    """Refuses, before any work, an obstacle setting of `grid` that cannot be drawn.
+
+    Every combination of the grid's `n_obstacles` and `radius_range` values (or the
+    base config alone, where neither is swept) must pass `WorkspaceConfig.check`,
+    so that a sweep fails at once instead of after the configurations before it.
+
+    Args:
+        grid: as for `sweep`.
+        ws_config: the base `WorkspaceConfig` (default `WorkspaceConfig()`).
+        names: how the message names the two axes, e.g. `{"n_obstacles": "--obstacles"}`
+            (default their grid keys).
+
+    Raises:
+        JaxnavError: `"<axis> <value> with <axis> <value>: <reason>"`, or
+            `"workspaces: <reason>"` when neither axis is swept.
+    """
+    ws_config = ws_config or WorkspaceConfig()
+    names = {"n_obstacles": "n_obstacles", "radius_range": "radius_range", **(names or {})}
+    for k in grid.get("n_obstacles", [None]):
+        for rr in grid.get("radius_range", [None]):
+            point = {key: v for key, v in (("n_obstacles", k), ("radius_range", rr)) if v is not None}
+            try:
+                _ws_config(ws_config, point).check()
+            except JaxnavError as e:
+                which = " with ".join(f"{names[key]} {_axis_value(v)}" for key, v in point.items())
+                raise JaxnavError(f"{which or 'workspaces'}: {e}") from None
+
+
 def _controller(controllers: Mapping, point: dict):
     name = point["controller"]
     if name not in controllers:
