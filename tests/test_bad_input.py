@@ -803,10 +803,10 @@ def test_rollout_refuses_a_trajectory_larger_than_the_memory(monkeypatch):
 
     ws = jaxnav.sample_workspaces(jax.random.key(0), 8, jaxnav.WorkspaceConfig(n_obstacles=(1, 2)))
     cfg = jaxnav.SimConfig(steps=100, save_every=1)
-    monkeypatch.setattr(jaxnav.checks, "available_memory", lambda: 1000)  # 8 x 101 x 3 floats need 9,696 B
+    monkeypatch.setattr(jaxnav._checks, "available_memory", lambda: 1000)  # 8 x 101 x 3 floats need 9,696 B
     with pytest.raises(jaxnav.JaxnavError, match="rollout: 8 episodes x 101 saved instants"):
         jaxnav.rollout(ws, jaxnav.TeacherController(), cfg)
-    monkeypatch.setattr(jaxnav.checks, "available_memory", lambda: 10_000)
+    monkeypatch.setattr(jaxnav._checks, "available_memory", lambda: 10_000)
     assert jaxnav.rollout(ws, jaxnav.TeacherController(), cfg).positions.shape == (8, 101, 2)
 
 
