@@ -4,12 +4,12 @@
     python experiments/benchmark.py --full --out experiments/results/benchmark.json \
         --plot experiments/results/benchmark.png
 
-All the logic lives in `jaxnav.bench` (`run_benchmark`, `main`).
+The same as `jaxnav benchmark ...`; the work is `jaxnav.bench` (`run_benchmark`, `main`).
 """
 
 import sys
 
-from jaxnav.bench._benchmark import main
+from jaxnav.cli._benchmark import main
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import subprocess
@@ -14,7 +13,7 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.cli import _main as cli
+from jaxnav.cli import _common as common, _main as cli, _options as options
 from jaxnav.runs import _io as io
 from jaxnav.sim._status import Status
 
@@ -126,22 +125,21 @@ def test_plot_sampled_workspace(tmp_path, capsys):
 
 
 def test_make_controller_and_robot():
-    args = argparse.Namespace(controller="apf", eps_max=0.5)
-    ctl = cli.make_controller(args)
+    ctl = common.make_controller("apf", eps_max=0.5)
     assert isinstance(ctl, jaxnav.APFController) and ctl.eps_max == 0.5
-    assert isinstance(cli.make_controller(args, "teacher"), jaxnav.TeacherController)
-    default = cli.make_controller(argparse.Namespace(controller="teacher", eps_max=None))
+    assert isinstance(common.make_controller("teacher", eps_max=0.5), jaxnav.TeacherController)
+    default = common.make_controller("teacher")
     assert default.eps_max == pytest.approx(math.pi / 2)
     with pytest.raises(jaxnav.JaxnavError, match="unknown controller"):
-        cli.make_controller(args, "nope")
-    arm = cli.make_robot(argparse.Namespace(robot="arm", r1=2.0, r_max=10.0, base=(1.0, 2.0)))
+        common.make_controller("nope", eps_max=0.5)
+    arm = common.make_robot("arm", r1=2.0, r_max=10.0, base=(1.0, 2.0))
     assert arm == jaxnav.RPArm(r1=2.0, r_max=10.0, base=(1.0, 2.0))
-    assert isinstance(cli.make_robot(argparse.Namespace(robot="point")), jaxnav.PointMass)
+    assert isinstance(common.make_robot("point"), jaxnav.PointMass)
 
 
-def test_make_sim_config_without_steps_accepts_any_save_every():
+def test_sim_config_without_steps_accepts_any_save_every():
     args = cli.build_parser().parse_args(["plot", "--scenario", "fig7a", "--save-every", "7", "--out", "f.png"])
-    cfg = cli.make_sim_config(args, save_every=args.save_every)
+    cfg = options.sim_config(args, steps=args.steps or args.save_every, save_every=args.save_every)
     assert cfg.save_every == 7 and cfg.steps % 7 == 0
     assert (cfg.dt, cfg.v0, cfg.d_max, cfg.robot_radius, cfg.target_radius) == (0.1, 3.0, 2.0, 0.25, 1.0)
 

@@ -25,7 +25,7 @@ import jaxnav
 from jaxnav import _checks as checks
 from jaxnav._errors import JaxnavError
 from jaxnav.bench import _benchmark as benchmark
-from jaxnav.cli import _main as cli
+from jaxnav.cli import _benchmark as cli_benchmark, _main as cli
 from jaxnav.runs import _io as io
 
 # The in-process limit: parsing and the checks take a few milliseconds; the slack is for
@@ -34,11 +34,14 @@ SECONDS = 1.0
 
 # Functions that do a command's work; `no_work` makes each fail the test if called.
 WORK = [
-    (cli, "sample"),
-    (cli, "sample_workspaces"),
-    (cli, "sample_shares"),
-    (cli, "evaluate"),
-    (cli, "rollout"),
+    ("jaxnav.cli._common", "sample_workspaces"),
+    ("jaxnav.cli._common", "sample_shares"),
+    ("jaxnav.cli._evaluate", "sample"),
+    ("jaxnav.cli._evaluate", "evaluate"),
+    ("jaxnav.cli._plot", "sample"),
+    ("jaxnav.cli._plot", "rollout"),
+    ("jaxnav.cli._finetune", "evaluate"),
+    ("jaxnav.learn._finetune", "prepare_finetune"),
     ("jaxnav.runs._sweep", "sweep"),
     ("jaxnav.runs._suites", "evaluate_suite"),
     ("jaxnav.learn._finetune", "finetune"),
@@ -331,9 +334,9 @@ class TestBenchmarkOptions:
         assert os.listdir(tmp_path) == []
 
     def test_script_entry_point_shares_the_handler(self, capsys, no_work):
-        """`python experiments/benchmark.py` calls `benchmark.main`: the same parser and handler."""
+        """`python experiments/benchmark.py` calls `jaxnav.cli._benchmark.main`: the same parser and handler."""
         with pytest.raises(SystemExit) as e:
-            benchmark.main(["--repeats", "-1"])
+            cli_benchmark.main(["--repeats", "-1"])
         assert e.value.code == 2
         assert capsys.readouterr().err == "jaxnav: error: argument --repeats: need an integer >= 1, got -1\n"
 

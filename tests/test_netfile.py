@@ -11,7 +11,7 @@ import pytest
 
 import jaxnav
 from jaxnav._errors import JaxnavError
-from jaxnav.cli._nn import load_mlp_controller
+from jaxnav.cli._common import load_mlp_controller
 from jaxnav.learn._data import empty_dataset, save_dataset
 from jaxnav.learn._mlp import MLPController
 from jaxnav.learn._netfile import load_mlp, load_npz, save_mlp, save_npz

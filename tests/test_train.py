@@ -1,6 +1,5 @@
 """Training: the paper's rule by hand, learning a simple set, sweeps, loss curves, teacher data, CLI."""
 
-import argparse
 import json
 import math
 
@@ -11,7 +10,7 @@ import pytest
 
 import jaxnav
 from jaxnav._errors import JaxnavError
-from jaxnav.cli import _nn as cli_nn
+from jaxnav.cli import _common as cli_common, _main as cli
 from jaxnav.learn._data import (
     Dataset,
     balance,
@@ -246,9 +245,7 @@ def test_train_controller_and_cli(tmp_path):
     assert m["direction_accuracy"] > 0.85 and m["angle_mae_deg"] < 15, m  # untrained: ~0.5, 30-40 deg
     assert isinstance(rep.controller, jaxnav.learn._mlp.MLPController) and rep.controller.widths == (8, 8)
 
-    parser = argparse.ArgumentParser(prog="jaxnav")
-    sub = parser.add_subparsers(dest="command")
-    cli_nn.add_parsers(sub)
+    parser = cli.build_parser()
     data, net = tmp_path / "demo.npz", tmp_path / "net.npz"
     # the teach command's sampler and settings are those of the fixture: one compilation
     argv = ["teach", "--n-workspaces", "3", "--seed", "1", "--out", str(data), "--dt", "0.2", "--steps", "1500"]
@@ -260,7 +257,7 @@ def test_train_controller_and_cli(tmp_path):
     argv = ["train", "--data", str(data), "--width", "8", "--out", str(net), "--epochs", "6", "--encoding", "relative"]
     args = parser.parse_args(argv + ["--batch-size", "32", "--lr", "1e-2", "--val-fraction", "0.25", "-q"])
     assert args.func(args) == 0
-    ctl = cli_nn.load_mlp_controller(net)
+    ctl = cli_common.load_mlp_controller(net)
     assert ctl.widths == (8, 8) and ctl.encoding == "relative"
     for a, b in zip(jax.tree.leaves(ctl), jax.tree.leaves(rep.controller)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)  # the CLI trains what the library trains

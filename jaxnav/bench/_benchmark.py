@@ -15,13 +15,12 @@ reverse-mode gradients through long rollouts with and without
 rematerialisation. Results go to a JSON file and a PNG plot, both written
 atomically.
 
-`main(argv)` is the command line (`python experiments/benchmark.py --quick`), the
-same as `jaxnav benchmark`: its parser is `add_parser`, registered in `jaxnav.cli.main`.
+`main(preset, ...)` runs it and prints the table: the body of `jaxnav benchmark`
+(and of `python experiments/benchmark.py`), whose options are parsed in `jaxnav.cli`.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import math
 import os
@@ -773,77 +772,30 @@ def plot_results(res: dict, path) -> Path:
 MAX_CPU_DEVICES = 1024
 
 
-def add_parser(subparsers) -> None:
-    """Adds the `benchmark` command to the subparsers of `jaxnav.cli.main`, with the CLI's argument checks."""
-    from jaxnav.cli import _main as cli
+def main(
+    preset: str = "quick",
+    *,
+    out: str | os.PathLike | None = "benchmark.json",
+    plot: str | os.PathLike | None = "benchmark.png",
+    cpu_devices: int | None = None,
+    **overrides,
+) -> int:
+    """Runs the benchmark and prints its table: the body of `jaxnav benchmark`.
 
-    p = subparsers.add_parser(
-        "benchmark",
-        help="robot-steps per second against a vectorised NumPy implementation (jaxnav.benchmark)",
-        description=__doc__.split("\n\n")[0],
-    )
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_true", help="the ~2 minute preset (default)")
-    g.add_argument("--full", action="store_true", help="the full preset (more points and repeats, ablations)")
-    p.add_argument("--out", default="benchmark.json", metavar="FILE", help="JSON result file (written atomically)")
-    p.add_argument("--plot", default="benchmark.png", metavar="FILE", help="PNG plot (written atomically); '' for none")
-    p.add_argument("--batch", type=cli._int_at_least(1), metavar="B", help="episodes of the main table")
-    p.add_argument("--steps", type=cli._steps, metavar="T", help="RK4 steps of the main table")
-    p.add_argument("--repeats", type=cli._int_at_least(1), metavar="R", help="alternating repeats")
-    p.add_argument(
-        "--cpu-devices",
-        type=_cpu_devices,
-        default=None,
-        metavar="D",
-        help="split the batch over this many XLA CPU devices, 1 to "
-        f"{MAX_CPU_DEVICES} (jax_num_cpu_devices; must be set before JAX starts, so only from this command "
-        "line); default: one per CPU core, 1 to run on a single device",
-    )
-    p.set_defaults(func=_cmd_benchmark)
+    Args:
+        preset: "quick" or "full".
+        out: JSON result file, or None.
+        plot: PNG plot, or None.
+        cpu_devices: XLA CPU devices to split the batch over (`set_cpu_devices`; it
+            takes effect only before JAX starts); None: one per core.
+        **overrides: preset fields, as for `run_benchmark`.
 
+    Returns:
+        0.
+    """
+    from jaxnav.runs import _distributed
 
-def _cpu_devices(text: str) -> int:
-    from jaxnav.cli import _main as cli
-
-    value = cli._int_at_least(1)(text)
-    if value > MAX_CPU_DEVICES:
-        raise argparse.ArgumentTypeError(f"need at most {MAX_CPU_DEVICES} devices, got {value}")
-    return value
-
-
-def _cmd_benchmark(args) -> int:
-    """Runs `jaxnav benchmark` once its options are parsed: sizes and outputs are checked first."""
-    from jaxnav._checks import check_memory
-    from jaxnav.cli import _main as cli
-    from jaxnav.runs._distributed import set_cpu_devices
-    from jaxnav.runs._io import probe_output
-
-    preset = PRESETS["full" if args.full else "quick"]
-    overrides = {
-        k: v for k, v in dict(batch=args.batch, steps=args.steps, repeats=args.repeats).items() if v is not None
-    }
-    # The largest batch's workspaces, drawn in blocks and joined (so twice for a moment).
-    batch = max(overrides.get("batch", 0), *preset["batch_sizes"])
-    k = max(preset["obstacles"], *preset["obstacle_counts"])
-    check_memory(2 * batch * cli._workspace_bytes(k), f"--batch {batch:,}", hint="take a smaller --batch")
-    for path, flag in ((args.out, "--out"), (args.plot, "--plot")):
-        if path:
-            probe_output(path, "file", flag)
-    set_cpu_devices(args.cpu_devices)
-    res = run_benchmark("full" if args.full else "quick", out=args.out or None, plot=args.plot or None, **overrides)
+    _distributed.set_cpu_devices(cpu_devices)
+    res = run_benchmark(preset, out=out, plot=plot, **overrides)
     print(table(res))
     return 0
-
-
-def main(argv=None) -> int:
-    """Command line: `python experiments/benchmark.py [--quick | --full] [--out F] [--plot F]`.
-
-    The same as `jaxnav benchmark ...`: one parser and one error handler (`jaxnav.cli.main`).
-    """
-    from jaxnav.cli import _main as cli
-
-    return cli.main(["benchmark", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """The `jaxnav suite` command: controllers on the held-out worlds of the hard suites.
 
-`jaxnav.cli.main` calls `add_parsers(subparsers)` to register it. Every chosen
+Every chosen
 controller runs on the same test worlds of every chosen suite (see
 `jaxnav.runs`); the command writes DIR/suite.md (the table and the paired sign
 tests), DIR/suite.csv (one row per suite and controller), DIR/suite.json (rows,
@@ -18,6 +18,8 @@ import argparse
 from pathlib import Path
 
 from jaxnav._errors import JaxnavError
+from jaxnav.cli import _options as opt
+from jaxnav.cli._common import check_sampling_memory, info, versions
 from jaxnav.runs._suites import CONTROLLER_NAMES, SPLITS, SUITES, named_entries
 
 STEM = "suite"
@@ -52,10 +54,7 @@ def _mlp_spec(text: str) -> tuple[str, Path, bool]:
     return label, Path(path), walls
 
 
-def add_parsers(subparsers) -> None:
-    """Adds the `suite` command to `subparsers` (of `jaxnav.cli.main`)."""
-    from jaxnav.cli import _main as cli
-
+def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "suite",
         help="controllers on the held-out test worlds of the hard suites (success, failures, sign tests)",
@@ -95,19 +94,19 @@ def add_parsers(subparsers) -> None:
         help="suites to run (default all)",
     )
     p.add_argument("--split", choices=tuple(SPLITS), default="test", help="which worlds (default test)")
-    p.add_argument("--n", type=cli._int_at_least(1), default=1024, metavar="N", help="worlds per suite (default 1024)")
-    p.add_argument("--seed", type=cli._seed, default=0, metavar="S", help="random seed, jax.random.key(S) (default 0)")
+    p.add_argument("--n", type=opt.int_at_least(1), default=1024, metavar="N", help="worlds per suite (default 1024)")
+    p.add_argument("--seed", type=opt.seed, default=0, metavar="S", help="random seed, jax.random.key(S) (default 0)")
     p.add_argument(
         "--horizon-factor",
-        type=cli._positive,
+        type=opt.positive,
         default=2.0,
         metavar="F",
         help="horizon in multiples of the slowest obstacle-free t* of a suite (default 2)",
     )
-    cli._add_chunk_arg(p)
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress or information on stderr")
-    p.set_defaults(func=_cmd_suite)
+    opt.add_chunk_option(p)
+    opt.add_out_option(p)
+    opt.add_quiet_option(p)
+    p.set_defaults(func=run)
 
 
 def _slots(world) -> int:
@@ -115,10 +114,10 @@ def _slots(world) -> int:
     return world.slots if hasattr(world, "slots") else int(world.n_obstacles[1])
 
 
-def _cmd_suite(args) -> int:
+def run(args) -> int:
+    """The `suite` handler."""
     import jax
 
-    from jaxnav.cli import _main as cli
     from jaxnav.learn._netfile import load_mlp
     from jaxnav.runs import _io as io
     from jaxnav.runs._suites import check_entries, evaluate_suite
@@ -136,7 +135,7 @@ def _cmd_suite(args) -> int:
     check_entries(entries)  # walls requested where SimConfig has none: refused before any work
     suites = args.suites if args.suites is not None else list(SUITES)
     k = max(_slots(SUITES[name].world) for name in suites)
-    cli._check_sampling_memory(len(suites) * args.n, k, f"--n {args.n:,} worlds for each of {len(suites)} suite(s)")
+    check_sampling_memory(len(suites) * args.n, k, f"--n {args.n:,} worlds for each of {len(suites)} suite(s)")
     out_dir = io.probe_output(args.out)
 
     result = evaluate_suite(
@@ -154,9 +153,9 @@ def _cmd_suite(args) -> int:
         seed=args.seed,
         controllers={label: {"walls": walls, "type": type(ctl).__name__} for label, (ctl, walls) in entries.items()},
         mlp_files={label: str(path) for label, path, _ in args.mlp},
-        versions=cli._versions(),
+        versions=versions(),
     )
     written = result.write(out_dir, STEM, extra=extra)
     print(result.markdown())
-    cli._info(args, "wrote " + ", ".join(str(p) for p in written))
+    info(args.quiet, "wrote " + ", ".join(str(p) for p in written))
     return 0
