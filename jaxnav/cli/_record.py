@@ -27,7 +27,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--interval-ms", type=opt.int_at_least(1), default=50, help="ms between ticks (default 50)")
     p.add_argument("--keep-failed", action="store_true", help="also keep episodes that failed")
     opt.add_sim_options(p, horizon=False)
-    opt.add_workspace_options(p, ("n_obstacles",))
+    opt.add_workspace_options(p.add_argument_group("sampled workspaces"), ("n_obstacles",))
     p.set_defaults(func=run)
 
 

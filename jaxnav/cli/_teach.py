@@ -52,7 +52,7 @@ def add_parser(subparsers) -> None:
         help="teacher's largest turn, radians, in [0, pi/2] (default pi/2)",
     )
     opt.add_sim_options(p, horizon=False)
-    opt.add_workspace_options(p, ("n_obstacles",))
+    opt.add_workspace_options(p.add_argument_group("sampled workspaces"), ("n_obstacles",))
     opt.add_quiet_option(p, "no information on stderr")
     p.set_defaults(func=run)
 
