@@ -137,7 +137,9 @@ def run(args) -> int:
     n = sampled_count(args.scenario, args.seed, args.n, args.n_obstacles)
     wcfg = None
     if args.scenario is None:
-        wcfg = opt.workspace_config(args, n_obstacles=args.n_obstacles or WorkspaceConfig().n_obstacles)
+        wcfg = opt.workspace_config(
+            args, n_obstacles=args.n_obstacles or opt.field_default(WorkspaceConfig, "n_obstacles")
+        )
         check_horizon_bound(
             wcfg,
             steps=args.steps,

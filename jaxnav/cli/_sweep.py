@@ -23,6 +23,7 @@ from jaxnav.cli._common import (
 from jaxnav.runs import _io as io
 from jaxnav.sim._config import SimConfig
 from jaxnav.sim._robots import RPArm
+from jaxnav.sim._workspace import WorkspaceConfig
 
 SWEEP_AXES = (
     # (argument, grid key, flag, numeric): the grid's axes in the order they vary (the last fastest)
@@ -34,7 +35,7 @@ SWEEP_AXES = (
     ("dt", "dt", "--dt", True),
 )
 _AXIS_NAMES = {name: key for arg, key, flag, numeric in SWEEP_AXES if numeric for name in (arg, key, flag[2:])}
-_SIM = SimConfig()
+_DT, _V0, _D_MAX = (opt.field_default(SimConfig, f) for f in opt.GRID_FIELDS)
 
 
 def heatmap_axes(text: str) -> tuple[str, str]:
@@ -83,7 +84,7 @@ def add_parser(subparsers) -> None:
     g = p.add_argument_group(
         "grid axes besides --v0, --d-max and --dt (comma-separated values; only given flags are swept)"
     )
-    n_obstacles, radius_range = (opt.field_default(opt.WorkspaceConfig, f) for f in ("n_obstacles", "radius_range"))
+    n_obstacles, radius_range = (opt.field_default(WorkspaceConfig, f) for f in ("n_obstacles", "radius_range"))
     g.add_argument(
         "--obstacles",
         type=opt.list_of(opt.int_at_least(0), "integers >= 0"),
@@ -173,7 +174,7 @@ def run(args) -> int:
     out_dir = args.out
     robot = make_robot(args.robot, r1=args.r1, r_max=args.r_max, base=args.base)
     # --dt, --v0 and --d-max are grid axes here: the base config keeps SimConfig's defaults.
-    base = opt.sim_config(args, dt=_SIM.dt, v0=_SIM.v0, d_max=_SIM.d_max, steps=args.steps or 1, save_every=0)
+    base = opt.sim_config(args, dt=_DT, v0=_V0, d_max=_D_MAX, steps=args.steps or 1, save_every=0)
     wbase = opt.workspace_config(args, check=False)
     grid = {"controller": list(args.controllers)}
     for arg, key, _, _ in SWEEP_AXES:
@@ -189,8 +190,8 @@ def run(args) -> int:
         wbase,
         steps=args.steps,
         horizon_factor=args.horizon_factor,
-        dt=min(grid.get("dt", [_SIM.dt])),
-        v0=min(grid.get("v0", [_SIM.v0])),
+        dt=min(grid.get("dt", [_DT])),
+        v0=min(grid.get("v0", [_V0])),
         target_radius=args.target_radius,
         multiple=64,
     )
