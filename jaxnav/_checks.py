@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import operator
 import os
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -172,3 +173,24 @@ def check_eps_max(value, name: str = "eps_max") -> None:
     check_scalar(
         value, name, minimum=0.0, maximum=_EPS_MAX_UPPER, expect="0 <= eps_max <= pi/2 (Theorem 1's condition)"
     )
+
+
+def robot_keyword(robot, arm, who: str):
+    """The robot of a function that took `arm=` before it took `robot=`.
+
+    `arm=` still works for one release, with a `DeprecationWarning`; giving both is an error.
+
+    Args:
+        robot: the `robot=` argument (None: the point mass).
+        arm: the deprecated `arm=` argument (None when not given).
+        who: the function's name, for the messages.
+
+    Returns:
+        The robot to use, or None for the point mass.
+    """
+    if arm is None:
+        return robot
+    if robot is not None:
+        raise JaxnavError(f"{who}: pass the robot as robot= only (arm= is its deprecated name)")
+    warnings.warn(f"{who}: arm= is deprecated, pass robot= instead", DeprecationWarning, stacklevel=3)
+    return arm

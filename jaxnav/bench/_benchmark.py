@@ -22,6 +22,7 @@ atomically.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import platform
@@ -232,21 +233,29 @@ def _compiled(fun, *args, **static):
     return (lambda: compiled(*args)), t1 - t0, t2 - t1
 
 
-def _rollout_fn(ws, controller, cfg, robot=None):
-    from jaxnav.sim._integrate import UNROLL, _rollout_top
-    from jaxnav.sim._robots import PointMass
+def _rollout_fn(ws, controller, cfg, robot=None, options=None):
+    """The kernel `jaxnav.rollout` runs on these concrete arguments (default options unless given)."""
+    from jaxnav.sim._integrate import rollout_kernel
+    from jaxnav.sim._options import check_options
+    from jaxnav.sim._robots import check_robot
 
-    return _compiled(_rollout_top, ws, controller, cfg, PointMass() if robot is None else robot, unroll=UNROLL)
-
-
-def _final_fn(ws, controller, cfg, robot=None):
-    from jaxnav.sim._integrate import final_batch
-    from jaxnav.sim._robots import PointMass
-
-    return _compiled(final_batch, tuple(ws), controller, cfg, PointMass() if robot is None else robot)
+    options = check_options(options)
+    opts = options.for_call(ws.batch_size, nested=False)
+    return _compiled(rollout_kernel(options), ws, controller, cfg, check_robot(robot), options=opts)
 
 
-def _workspaces(n: int, k: int, seed: int = 0, arm=None):
+def _evaluate_kernel_fn(ws, controller, cfg, robot=None):
+    """The kernel `jaxnav.evaluate` runs on one chunk of these workspaces (queued lanes, default options)."""
+    from jaxnav.runs._evaluate import SLOTS, evaluation_kernel
+    from jaxnav.sim._options import DEFAULT_OPTIONS
+    from jaxnav.sim._robots import check_robot
+
+    opts = DEFAULT_OPTIONS.for_call(ws.batch_size, nested=False)
+    kernel = evaluation_kernel(DEFAULT_OPTIONS)
+    return _compiled(kernel, tuple(ws), controller, cfg, check_robot(robot), slots=SLOTS, options=opts)
+
+
+def _workspaces(n: int, k: int, seed: int = 0, robot=None):
     import jax
 
     from jaxnav.sim._workspace import WorkspaceConfig, sample_workspaces
@@ -258,29 +267,17 @@ def _workspaces(n: int, k: int, seed: int = 0, arm=None):
         obstacle_gap=0.2 if dense else 0.5,
         candidates=64 if dense else 32,
     )
-    kwargs = dict(arm=arm) if arm is not None else {}
-    return sample_workspaces(jax.random.key(seed), n, wc, **kwargs)
+    return sample_workspaces(jax.random.key(seed), n, wc, robot=robot)
 
 
 # Sections ----------------------------------------------------------------------------
 
 
 def _one_device(ws, controller, cfg):
-    """The top-level rollout traced with the batch split over the local devices switched off."""
-    import jax
+    """The top-level rollout with the batch split over the local devices switched off."""
+    from jaxnav.sim._options import KernelOptions
 
-    from jaxnav.sim import _integrate as integrate
-    from jaxnav.sim._robots import PointMass
-
-    old = integrate._TUNING["devices"]
-    integrate._TUNING["devices"] = 1
-    try:  # a jit of its own: the shared one's cache does not know the switch
-        fun = jax.jit(
-            partial(integrate._rollout_impl, unroll=integrate.UNROLL), compiler_options=integrate.COMPILER_OPTIONS
-        )
-        return _compiled(fun, ws, controller, cfg, PointMass())
-    finally:
-        integrate._TUNING["devices"] = old
+    return _rollout_fn(ws, controller, cfg, options=KernelOptions(devices=1))
 
 
 def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
@@ -293,15 +290,15 @@ def _main_table(batch, k, steps, np_steps, repeats, log) -> dict:
 
     cfg = SimConfig(steps=steps, save_every=0)
     ws = _workspaces(batch, k)
-    arm = RPArm(r1=5.0, r_max=30.0)
-    ws_arm = _workspaces(batch, k, seed=1, arm=arm)
+    arm = RPArm()
+    ws_arm = _workspaces(batch, k, seed=1, robot=arm)
     ws_np = [np.asarray(a) for a in ws]
     fns, compile_s, work = {}, {}, {}
     fns["numpy_teacher"] = lambda: numpy_teacher_run(ws_np, cfg, np_steps)
     work["numpy_teacher"] = batch * np_steps
     variants = [
         ("teacher_rollout", lambda: _rollout_fn(ws, TeacherController(), cfg)),
-        ("teacher_final_batch", lambda: _final_fn(ws, TeacherController(), cfg)),
+        ("teacher_evaluate_kernel", lambda: _evaluate_kernel_fn(ws, TeacherController(), cfg)),
         # The improved rules: the walls seen as obstacles and no turn for an obstacle beyond the target.
         (
             "teacher_aware_walls_rollout",
@@ -474,13 +471,16 @@ def _gradients(batch, steps, repeats, log) -> dict:
     from jaxnav.sim._config import SimConfig
     from jaxnav.sim._controllers import TeacherController
     from jaxnav.sim._integrate import COMPILER_OPTIONS, simulate
+    from jaxnav.sim._options import DEFAULT_OPTIONS
 
     cfg = SimConfig(steps=steps, save_every=0)
     ws = tuple(_workspaces(batch, 8))
     ctl = TeacherController()
 
     def loss(v0, ws, remat):
-        out = simulate(ws, ctl, cfg.replace(v0=v0), None, trajectory=True, remat=remat)
+        # As `rollout` inside a user's `grad`: a nested call, one step per loop iteration.
+        opts = DEFAULT_OPTIONS.for_call(batch, nested=True)
+        out = simulate(ws, ctl, cfg.replace(v0=v0), None, trajectory=True, remat=remat, options=opts)
         return jnp.mean(out["final_distance"]) + 0.01 * jnp.mean(out["path_length"])
 
     res = {}
@@ -524,43 +524,24 @@ def _rss_bytes() -> int:
 
 
 def _ablations(batch, k, steps, repeats, log) -> dict:
-    """The teacher rollout with one optimisation switched off at a time."""
-    import jax
-
-    from jaxnav.sim import _integrate as integrate, _robots as robots
+    """The teacher rollout with one optimisation switched off at a time (`KernelOptions` fields)."""
     from jaxnav.sim._config import SimConfig
     from jaxnav.sim._controllers import TeacherController
-    from jaxnav.sim._robots import PointMass
+    from jaxnav.sim._options import KernelOptions
 
     cfg = SimConfig(steps=steps, save_every=0)
     ws = _workspaces(batch, k)
     cases = [
-        ("all_on", {}, {}, True),
-        ("store_by_division", dict(store="divide"), {}, True),
-        ("no_store", dict(store="none"), {}, True),
-        ("no_complex_packing", dict(pack=False), {}, True),
-        ("no_scalarized_controller", {}, dict(scalarize=False), True),
-        ("vector_width_256", {}, {}, False),
+        ("all_on", KernelOptions()),
+        ("store_by_division", KernelOptions(store="divide")),
+        ("no_store", KernelOptions(store="none")),
+        ("no_complex_packing", KernelOptions(pack=False)),
+        ("no_scalarized_controller", KernelOptions(scalarize=False)),
+        ("vector_width_256", KernelOptions(vector_width=None)),
     ]
     fns = {}
-    for name, it, rt, wide in cases:
-        old_i, old_r = dict(integrate._TUNING), dict(robots._TUNING)
-        integrate._TUNING.update(it)
-        robots._TUNING.update(rt)
-        try:
-            opts = integrate.COMPILER_OPTIONS if wide else {}
-            f = jax.jit(
-                lambda ws, c, cfg: integrate.simulate(
-                    tuple(ws), c, cfg, PointMass(), trajectory=True, unroll=integrate.UNROLL
-                ),
-                compiler_options=opts,
-            )
-            fn, _, comp = _compiled(f, ws, TeacherController(), cfg)
-        finally:
-            integrate._TUNING.clear()
-            integrate._TUNING.update(old_i)
-            robots._TUNING.clear()
-            robots._TUNING.update(old_r)
+    for name, options in cases:
+        fn, _, comp = _rollout_fn(ws, TeacherController(), cfg, options=options)
         _block(fn())
         fns[name] = fn
         log(f"  compiled ablation {name} ({comp:.1f} s)")
@@ -648,7 +629,7 @@ def run_benchmark(
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     t_start = time.perf_counter()
     from jaxnav._fast import fastmath as fastmath
-    from jaxnav.sim._integrate import COMPILER_OPTIONS
+    from jaxnav.sim._options import DEFAULT_OPTIONS
 
     meta = dict(
         preset=preset,
@@ -663,7 +644,8 @@ def run_benchmark(
         devices=[str(d) for d in jax.local_devices()],
         batch_split_over_devices=len(jax.local_devices()) > 1,
         dtype=str(jax.numpy.zeros(()).dtype),
-        compiler_options=COMPILER_OPTIONS,
+        kernel_options=dataclasses.asdict(DEFAULT_OPTIONS),
+        compiler_options=DEFAULT_OPTIONS.compiler_options(),
         fastmath_error_bounds=fastmath.max_error_table(),
         load_average=list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         note=(

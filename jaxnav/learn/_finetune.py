@@ -50,7 +50,7 @@ from jaxnav.sim._config import SimConfig, horizon_steps
 from jaxnav.sim._controllers import strong_leaves
 from jaxnav.sim._integrate import episode_dynamics
 from jaxnav.sim._metrics import Episodes, Summary, summarize
-from jaxnav.sim._robots import PointMass, RPArm
+from jaxnav.sim._robots import check_robot
 from jaxnav.sim._status import Status
 from jaxnav.sim._workspace import SAMPLE_BLOCK, Workspace, WorkspaceConfig, sample_workspaces
 
@@ -118,7 +118,7 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         controller: the controller being tuned (a pytree).
         cfg: `SimConfig` (`dt`, `v0`, `d_max`, radii).
         fc: `FinetuneConfig` (its static ints set the horizon and window).
-        robot: None (point mass) or `RPArm`.
+        robot: a `Robot`: None (point mass) or `RPArm`.
         reference: the controller of the anchor term (needed when `fc.w_anchor > 0`;
             not differentiated).
 
@@ -127,7 +127,7 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         (+ w_anchor * mean (eps - eps_ref)^2)`; with `fc.barrier == "min"` the barrier
         term is `w_clearance * barrier(min_t c)` instead of the mean.
     """
-    robot = PointMass() if robot is None else robot
+    robot = check_robot(robot)
     dyn = episode_dynamics(ws1, controller, cfg, robot)
     anchored = fc.w_anchor > 0
     if anchored and reference is None:
@@ -307,7 +307,6 @@ def finetune(
     scaled = hasattr(controller, "eps_max")
     if scaled:
         history["eps_max"] = []
-    arm = robot if hasattr(robot, "r1") else None
     best = None
     if val is not None:
         if int(val_every) < 1:
@@ -327,7 +326,7 @@ def finetune(
     t0 = time.perf_counter()
     for it in range(fc.iterations):
         if n_fresh and it % group == 0:  # kept on the host: slicing there compiles nothing
-            drawn = sample_workspaces(jax.random.fold_in(key, it // group), group * n_fresh, ws_config, arm=arm)
+            drawn = sample_workspaces(jax.random.fold_in(key, it // group), group * n_fresh, ws_config, robot=robot)
             drawn = [np.asarray(a) for a in drawn]
         parts = []
         if n_fresh:
@@ -463,7 +462,6 @@ def prepare_finetune(
     Returns:
         A `FinetuneSetup`.
     """
-    arm = robot if isinstance(robot, RPArm) else None
 
     def horizon(ws) -> SimConfig:
         steps = eval_steps if eval_steps is not None else horizon_steps(ws, cfg, factor=horizon_factor)
@@ -472,13 +470,13 @@ def prepare_finetune(
     train_key, eval_key = jax.random.split(jax.random.key(seed))
     val = None
     if val_n:
-        vws = sample_workspaces(jax.random.fold_in(eval_key, 1), val_n, ws_config, arm=arm)
+        vws = sample_workspaces(jax.random.fold_in(eval_key, 1), val_n, ws_config, robot=robot)
         val = [(vws, horizon(vws))]
-    held_out = sample_workspaces(eval_key, eval_n, ws_config, arm=arm)
+    held_out = sample_workspaces(eval_key, eval_n, ws_config, robot=robot)
     setup = FinetuneSetup(train_key=train_key, held_out=held_out, eval_cfg=horizon(held_out), val=val)
     if not pool_n:
         return setup
-    mined = sample_workspaces(jax.random.fold_in(eval_key, 2), pool_n, ws_config, arm=arm)
+    mined = sample_workspaces(jax.random.fold_in(eval_key, 2), pool_n, ws_config, robot=robot)
     pool, summary = hard_workspaces(controller, mined, cfg, robot, clearance=pool_clearance)
     kept = pool.batch_size
     return dataclasses.replace(setup, pool=pool if kept else None, pool_kept=kept, pool_summary=summary)

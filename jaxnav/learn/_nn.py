@@ -294,7 +294,7 @@ def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh"):
     for (w, b), name in zip(layers, acts):
         h = dense(h, w, b)
         if name == "tanh":
-            # One call per unit for a single vector: `jaxnav.sim._robots.scalarized` passes a
+            # One call per unit for a single vector: `jaxnav._fast.scalarize.scalarized` passes a
             # custom_jvp through whole, and a [m]-vector call would not fuse into the RK stage.
             h = fastmath.tanh(h) if h.ndim != 1 else jnp.stack([fastmath.tanh(h[i]) for i in range(h.shape[0])])
     return h if (a, c) == (1.0, 0.0) else a * h + c

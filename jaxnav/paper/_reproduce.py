@@ -708,7 +708,7 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     arm = fig9_arm()  # the paper's arm, anchored at the corner origin
     # The evaluation workspaces, drawn once and shared by both lanes.
     ws = sample_workspaces(keys["eval"], pr.n_eval, ws_cfg)
-    ws_arm = sample_workspaces(keys["arm"], pr.n_eval, ws_cfg, arm=arm)
+    ws_arm = sample_workspaces(keys["arm"], pr.n_eval, ws_cfg, robot=arm)
     evals = {
         "point": (ws, cfg.replace(steps=horizon_steps(ws, cfg, pr.horizon_factor, multiple=64), save_every=0), None),
         "arm": (

@@ -1,9 +1,9 @@
 """Multi-host evaluation: each process draws and runs its own share, then all gather.
 
 Within a process, `evaluate` already shards each chunk over the local devices
-(`jax.make_mesh` + `NamedSharding`). Across processes, process `p` of `P` draws
-`sample_workspaces(fold_in(key, p), n // P)` (so no workspace is ever sent over
-the network), evaluates it, and the per-episode arrays are all-gathered, so
+(`jaxnav.sim._integrate.batch_mesh`, the mesh `simulate` splits batches over).
+Across processes, process `p` of `P` draws `sample_workspaces(fold_in(key, p), n // P)`
+(so no workspace is ever sent over the network), evaluates it, and the per-episode arrays are all-gathered, so
 every process ends with the summary of all `n` episodes. The same episodes in
 one process are `sample_shares(key, n, shares=P)`.
 
@@ -19,9 +19,11 @@ import os
 import jax
 import numpy as np
 
+from jaxnav._checks import robot_keyword
 from jaxnav._errors import JaxnavError
 from jaxnav.runs._evaluate import CHUNK_SIZE, evaluate_arrays
 from jaxnav.sim._metrics import EPISODE_FIELDS, LYAPUNOV_TOL, Episodes, Summary, summarize
+from jaxnav.sim._options import KernelOptions
 from jaxnav.sim._workspace import Workspace, WorkspaceConfig, sample_workspaces
 
 
@@ -37,12 +39,16 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
         raise JaxnavError(f"distributed: could not initialise ({type(e).__name__}: {e})") from None
 
 
-def process_share(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, arm=None):
-    """This process's share of `n` workspaces: `sample_workspaces(fold_in(key, p), n // P)`."""
+def process_share(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, robot=None, arm=None):
+    """This process's share of `n` workspaces: `sample_workspaces(fold_in(key, p), n // P)`.
+
+    `robot` as for `sample_workspaces`; `arm` is its deprecated name.
+    """
     p, count = jax.process_index(), jax.process_count()
     if n % count:
         raise JaxnavError(f"n: {n} episodes do not split evenly over {count} processes")
-    return sample_workspaces(jax.random.fold_in(key, p), n // count, config, arm=arm)
+    robot = robot_keyword(robot, arm, "process_share")
+    return sample_workspaces(jax.random.fold_in(key, p), n // count, config, robot=robot)
 
 
 def allgather_episodes(arrays: dict) -> dict:
@@ -104,11 +110,11 @@ def evaluate_distributed(
     chunk_size: int = CHUNK_SIZE,
     progress=None,
     lyapunov_tol: float = LYAPUNOV_TOL,
+    options: KernelOptions | None = None,
 ) -> Summary:
     """Evaluates `n` episodes split over all processes; every process returns the full summary."""
-    arm = robot if hasattr(robot, "r1") else None
-    ws = process_share(key, n, config, arm=arm)
-    arrays = evaluate_arrays(ws, controller, cfg, robot, chunk_size=chunk_size, progress=progress)
+    ws = process_share(key, n, config, robot=robot)
+    arrays = evaluate_arrays(ws, controller, cfg, robot, chunk_size=chunk_size, progress=progress, options=options)
     arrays = allgather_episodes(arrays)
     return summarize(Episodes.from_arrays(arrays, float(cfg.target_radius)), lyapunov_tol)
 

@@ -1,21 +1,29 @@
-"""Monte Carlo evaluation: chunked, sharded over local devices, no trajectories kept."""
+"""Monte Carlo evaluation: chunked, sharded over local devices, no trajectories kept.
+
+`evaluate_arrays` is the one evaluation path: `evaluate`, `evaluate_resumable`,
+`evaluate_distributed`, `sweep`, `evaluate_suite`, fine-tuning's evaluation and the
+benchmark's evaluation rows all run it, so all of them run `evaluation_kernel`
+(the batched driver `jaxnav.sim._integrate.simulate` without trajectory) with the
+same `KernelOptions`, and split each chunk over the devices of
+`jaxnav.sim._integrate.batch_mesh`.
+"""
 
 from __future__ import annotations
 
 import sys
 import time
-from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import AxisType, NamedSharding, PartitionSpec as P
+from jax.sharding import NamedSharding, PartitionSpec as P
 
 from jaxnav._checks import check_count
 from jaxnav.sim._config import SimConfig
-from jaxnav.sim._integrate import check_inputs, final_episode, simulate
+from jaxnav.sim._integrate import BATCH_AXIS, batch_devices, batch_mesh, check_inputs, simulate, top_level_jit
 from jaxnav.sim._metrics import EPISODE_FIELDS, LYAPUNOV_TOL, Episodes, Summary, summarize
-from jaxnav.sim._robots import PointMass
+from jaxnav.sim._options import DEFAULT_OPTIONS, KernelOptions, check_options
+from jaxnav.sim._robots import check_robot
 from jaxnav.sim._workspace import Workspace
 
 # Episodes per compiled call (a queue), and the lanes that run them. A lane whose
@@ -26,22 +34,24 @@ CHUNK_SIZE = 16384
 SLOTS = 1024
 
 
-@partial(jax.jit, static_argnames=("block",))
-def _final_batch(ws: tuple, controller, cfg: SimConfig, robot, block: int = 64) -> dict:
-    return jax.vmap(lambda w: final_episode(w, controller, cfg, robot, block=block))(ws)
+def _evaluate_impl(ws: tuple, controller, cfg: SimConfig, robot, slots=None, block: int = 64, options=DEFAULT_OPTIONS):
+    return simulate(ws, controller, cfg, robot, trajectory=False, block=block, slots=slots, options=options)
 
 
-@partial(jax.jit, static_argnames=("slots", "block"))
-def _final_queue(ws: tuple, controller, cfg: SimConfig, robot, slots: int, block: int = 64) -> dict:
-    return simulate(ws, controller, cfg, robot, trajectory=False, block=block, slots=slots)
+_EVALUATE_STATIC = ("slots", "block", "options")
 
 
-def batch_mesh() -> jax.sharding.Mesh:
-    """A one-axis mesh named `batch` over all local devices."""
-    # Auto axes: XLA propagates the batch sharding through the while loop itself.
-    return jax.make_mesh(
-        (jax.local_device_count(),), ("batch",), devices=jax.local_devices(), axis_types=(AxisType.Auto,)
-    )
+def evaluation_kernel(options: KernelOptions = DEFAULT_OPTIONS):
+    """The jitted evaluation kernel for these options: one call runs one chunk to its episodes' ends.
+
+    Called as `kernel(ws, controller, cfg, robot, slots=..., options=...)` with
+    `ws` the six workspace arrays of a chunk (batch axis first), `slots` the lanes
+    of the length-aware queue (None: the chunk runs side by side until its slowest
+    episode has ended) and `options` resolved by `KernelOptions.for_call`. Returns
+    the per-episode arrays of `EPISODE_FIELDS`, `[chunk]` each. Its compilation
+    cache (`._cache_size()`) counts the evaluation compilations of a process.
+    """
+    return top_level_jit(_evaluate_impl, _EVALUATE_STATIC, options)
 
 
 def _pad_chunk(host: list, lo: int, hi: int, size: int) -> tuple:
@@ -80,6 +90,7 @@ def evaluate_arrays(
     on_chunk=None,
     load_chunk=None,
     length_aware: bool = True,
+    options: KernelOptions | None = None,
 ) -> dict:
     """Runs every episode of `ws` to its end and returns per-episode NumPy arrays.
 
@@ -112,23 +123,26 @@ def evaluate_arrays(
             With `length_aware`, `lo:hi` index the episodes in queue order (by
             `d0`, longest first; deterministic, so a rerun cuts the same chunks).
         length_aware: queue the episodes in refilled lanes, longest first (see above).
+        options: `KernelOptions` of the kernel, a static argument (default `KernelOptions()`).
 
     Returns:
         A dict of `[B]` arrays named as in `EPISODE_FIELDS`.
     """
-    robot = PointMass() if robot is None else robot
+    robot = check_robot(robot)
+    options = check_options(options)
     if isinstance(cfg, SimConfig):
         cfg = cfg.replace(save_every=0)  # no trajectory is kept, so its spacing must not matter
     check_inputs(ws, cfg, robot)
     chunk_size = CHUNK_SIZE if chunk_size is None else check_count(chunk_size, "chunk_size")
     b = ws.batch_size
-    n_dev = jax.local_device_count()
+    n_dev = len(batch_devices(options))
     # As many chunks as `chunk_size` needs, made equal: 20,000 episodes in chunks of at
     # most 16,384 run as 2 x 10,000, not 16,384 + 3,616 padded to 16,384.
     n_chunks = -(-b // int(chunk_size))
     size = -(-b // n_chunks)
     size = -(-size // n_dev) * n_dev
-    sharding = NamedSharding(batch_mesh(), P("batch")) if n_dev > 1 else None
+    sharding = NamedSharding(batch_mesh(options), P(BATCH_AXIS)) if n_dev > 1 else None
+    kernel, opts = evaluation_kernel(options), options.for_call(size, nested=False)
     if progress is True:
         progress = Progress()
     out = {k: [] for k in EPISODE_FIELDS}
@@ -144,10 +158,7 @@ def evaluate_arrays(
             chunk = _pad_chunk(host, lo, hi, size)
             if sharding is not None:
                 chunk = jax.device_put(chunk, sharding)
-            if length_aware:
-                res = _final_queue(chunk, controller, cfg, robot, slots=SLOTS)
-            else:
-                res = _final_batch(chunk, controller, cfg, robot)
+            res = kernel(chunk, controller, cfg, robot, slots=SLOTS if length_aware else None, options=opts)
             res = {k: np.asarray(v)[: hi - lo] for k, v in res.items()}
             if on_chunk is not None:
                 on_chunk(i, lo, hi, res)
@@ -188,6 +199,7 @@ def evaluate(
     chunk_size: int = CHUNK_SIZE,
     progress=None,
     lyapunov_tol: float = LYAPUNOV_TOL,
+    options: KernelOptions | None = None,
 ) -> Summary:
     """Monte Carlo evaluation of a controller on a batch of workspaces.
 
@@ -195,15 +207,16 @@ def evaluate(
         ws: a `Workspace` with `B` episodes (any size: it is chunked).
         controller: any controller pytree.
         cfg: a `SimConfig` (`save_every` is ignored: no trajectory is kept).
-        robot: None (point mass) or an `RPArm`.
+        robot: a `Robot`: None (point mass) or an `RPArm`.
         chunk_size: episodes per compiled call.
         progress: None, True (a line per chunk on stderr) or a callable `(done, total)`.
         lyapunov_tol: largest rise of `L` between steps, relative to `L(0)`, still
             counted as monotone.
+        options: `KernelOptions` of the kernel (default `KernelOptions()`).
 
     Returns:
         A `Summary` (`.to_dict()` is JSON-ready) whose `.episodes` holds the
         per-episode arrays.
     """
-    arrays = evaluate_arrays(ws, controller, cfg, robot, chunk_size=chunk_size, progress=progress)
+    arrays = evaluate_arrays(ws, controller, cfg, robot, chunk_size=chunk_size, progress=progress, options=options)
     return summarize(Episodes.from_arrays(arrays, float(cfg.target_radius)), lyapunov_tol)

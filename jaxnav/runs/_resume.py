@@ -19,8 +19,10 @@ import numpy as np
 from jaxnav._errors import JaxnavError
 from jaxnav.runs._evaluate import CHUNK_SIZE, evaluate_arrays
 from jaxnav.runs._io import load_npz, read_json, save_npz, write_json
+from jaxnav.sim._integrate import batch_devices
 from jaxnav.sim._metrics import EPISODE_FIELDS, LYAPUNOV_TOL, Episodes, Summary, summarize
-from jaxnav.sim._robots import PointMass
+from jaxnav.sim._options import DEFAULT_OPTIONS, KernelOptions, check_options
+from jaxnav.sim._robots import check_robot
 
 
 def fingerprint(*trees) -> str:
@@ -36,13 +38,13 @@ def fingerprint(*trees) -> str:
     return h.hexdigest()[:16]
 
 
-def run_fingerprint(ws, controller, cfg, robot, chunk_size: int) -> str:
-    """The fingerprint of a resumable evaluation: its inputs, chunking and device count.
+def run_fingerprint(ws, controller, cfg, robot, chunk_size: int, options: KernelOptions = DEFAULT_OPTIONS) -> str:
+    """The fingerprint of a resumable evaluation: its inputs, chunking and the number of devices it runs on.
 
     "d0-order" stands for the order in which `evaluate_arrays` runs the episodes
     (by `d0`, longest first): chunk files hold rows of that order.
     """
-    return fingerprint(tuple(ws), controller, cfg, robot, int(chunk_size), jax.local_device_count(), "d0-order")
+    return fingerprint(tuple(ws), controller, cfg, robot, int(chunk_size), len(batch_devices(options)), "d0-order")
 
 
 class RunDir:
@@ -111,6 +113,7 @@ def evaluate_resumable(
     chunk_size: int = CHUNK_SIZE,
     progress=None,
     lyapunov_tol: float = LYAPUNOV_TOL,
+    options: KernelOptions | None = None,
 ) -> Summary:
     """`jaxnav.evaluate` that keeps each finished chunk in `run_dir` and skips it on a rerun.
 
@@ -118,10 +121,11 @@ def evaluate_resumable(
         ws: a `Workspace` batch, as for `evaluate`.
         controller: the controller, as for `evaluate`.
         cfg: a `SimConfig`, as for `evaluate`.
-        robot: None, `PointMass()` or `RPArm(...)`, as for `evaluate`.
+        robot: a `Robot`: None, `PointMass()` or `RPArm(...)`, as for `evaluate`.
         chunk_size: the most episodes per compiled call, as for `evaluate`.
         progress: None, True or a callable, as for `evaluate`.
         lyapunov_tol: the tolerance of the Lyapunov check, as for `evaluate`.
+        options: `KernelOptions` of the evaluation kernel, as for `evaluate`.
         run_dir: directory for the manifest and chunk files.
 
     Returns:
@@ -130,10 +134,19 @@ def evaluate_resumable(
     Raises:
         JaxnavError: for bad input, or if `run_dir` holds a different run.
     """
-    robot = PointMass() if robot is None else robot
-    fp = run_fingerprint(ws, controller, cfg, robot, chunk_size)
+    robot = check_robot(robot)
+    options = check_options(options)
+    fp = run_fingerprint(ws, controller, cfg, robot, chunk_size, options)
     run = RunDir(run_dir, fp, {"episodes": ws.batch_size, "chunk_size": int(chunk_size)})
     arrays = evaluate_arrays(
-        ws, controller, cfg, robot, chunk_size=chunk_size, progress=progress, on_chunk=run.save, load_chunk=run.load
+        ws,
+        controller,
+        cfg,
+        robot,
+        chunk_size=chunk_size,
+        progress=progress,
+        on_chunk=run.save,
+        load_chunk=run.load,
+        options=options,
     )
     return summarize(Episodes.from_arrays(arrays, float(cfg.target_radius)), lyapunov_tol)

@@ -781,6 +781,7 @@ def evaluate_suite(
     chunk_size: int | None = None,
     progress: bool = False,
     stream=None,
+    options=None,
 ) -> SuiteResult:
     """Evaluates labelled controllers on the same held-out worlds of every chosen suite.
 
@@ -803,6 +804,7 @@ def evaluate_suite(
         chunk_size: episodes per compiled call (None: `jaxnav.runs.CHUNK_SIZE`).
         progress: print a line per suite, entry and chunk to `stream` (default stderr).
         stream: where progress goes.
+        options: `jaxnav.KernelOptions` of the evaluation kernel (default `KernelOptions()`).
 
     Returns:
         A `SuiteResult`.
@@ -846,7 +848,7 @@ def evaluate_suite(
             cfg = cfg0.replace(steps=steps, save_every=0, walls=walls)
             t1 = time.perf_counter()
             prog = Progress(f"suite: {s.name} / {label}", stream) if progress else None
-            summary = evaluate(ws, ctl, cfg, chunk_size=chunk_size, progress=prog)
+            summary = evaluate(ws, ctl, cfg, chunk_size=chunk_size, progress=prog, options=options)
             status = np.asarray(summary.episodes.status).astype(np.int8)
             row = _row(s, label, walls, split, status, steps, cfg, summary)
             row["seconds"] = time.perf_counter() - t1

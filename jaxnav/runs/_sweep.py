@@ -23,10 +23,11 @@ import numpy as np
 
 from jaxnav._checks import check_count
 from jaxnav._errors import JaxnavError
-from jaxnav.runs._evaluate import _final_batch, evaluate
+from jaxnav.runs._evaluate import evaluate, evaluation_kernel
 from jaxnav.runs._io import read_json, write_csv, write_json
 from jaxnav.runs._resume import evaluate_resumable, fingerprint
 from jaxnav.sim._config import SimConfig, horizon_steps
+from jaxnav.sim._options import KernelOptions, check_options
 from jaxnav.sim._workspace import WorkspaceConfig, pad_obstacles, sample_workspaces
 
 SIM_KEYS = ("v0", "d_max", "dt", "robot_radius", "target_radius")
@@ -142,6 +143,7 @@ def sweep(
     chunk_size: int = 4096,
     out_dir=None,
     progress: bool = True,
+    options: KernelOptions | None = None,
 ) -> SweepResult:
     """Evaluates every configuration of a grid on `n` sampled workspaces each.
 
@@ -161,6 +163,7 @@ def sweep(
             and a rerun skips what is finished; `sweep.csv` and `sweep.json` are
             rewritten after every configuration.
         progress: print a line per configuration and per chunk to stderr.
+        options: `KernelOptions` of the evaluation kernel (default `KernelOptions()`).
 
     Returns:
         A `SweepResult`; `compilations` counts the new compilations of the
@@ -168,6 +171,7 @@ def sweep(
     """
     cfg = cfg or SimConfig()
     ws_config = ws_config or WorkspaceConfig()
+    options = check_options(options)
     grid = dict(grid)
     grid.setdefault("controller", list(controllers))
     unknown = [k for k in grid.get("controller") if k not in controllers]
@@ -183,8 +187,7 @@ def sweep(
         c = _ws_config(ws_config, p)
         ws_cfgs.setdefault((c.n_obstacles, c.radius_range), c)
     k_pad = max(max(c.n_obstacles[1], 1) for c in ws_cfgs.values())
-    arm = robot if hasattr(robot, "r1") else None
-    workspaces = {k: pad_obstacles(sample_workspaces(key, n, c, arm=arm), k_pad) for k, c in ws_cfgs.items()}
+    workspaces = {k: pad_obstacles(sample_workspaces(key, n, c, robot=robot), k_pad) for k, c in ws_cfgs.items()}
 
     def sim(p):
         return cfg.replace(save_every=0, **{k: float(p[k]) for k in SIM_KEYS if k in p})
@@ -194,7 +197,8 @@ def sweep(
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    rows, cache0 = [], _final_batch._cache_size()
+    kernel = evaluation_kernel(options)
+    rows, cache0 = [], kernel._cache_size()
     for i, p in enumerate(points):
         ctl = _controller(controllers, p)
         cfg_i = sim(p).replace(steps=int(steps))
@@ -221,9 +225,10 @@ def sweep(
                 run_dir=out / "runs" / f"{i:04d}",
                 chunk_size=chunk_size,
                 progress=chunk_progress,
+                options=options,
             )
         else:
-            s = evaluate(ws, ctl, cfg_i, robot, chunk_size=chunk_size, progress=chunk_progress)
+            s = evaluate(ws, ctl, cfg_i, robot, chunk_size=chunk_size, progress=chunk_progress, options=options)
         row = {**{k: _plain(v) for k, v in p.items()}, "steps": int(steps), **s.to_dict()}
         rows.append(row)
         if out is not None:
@@ -238,7 +243,7 @@ def sweep(
                 flush=True,
             )
     result = SweepResult(
-        rows=rows, steps=int(steps), compilations=_final_batch._cache_size() - cache0, seconds=time.perf_counter() - t0
+        rows=rows, steps=int(steps), compilations=kernel._cache_size() - cache0, seconds=time.perf_counter() - t0
     )
     if out is not None:
         write_csv(out / "sweep.csv", [_flat(r) for r in rows])

@@ -18,6 +18,7 @@ from jaxnav.sim._controllers import (
 )
 from jaxnav.sim._integrate import (
     RolloutOutput as RolloutOutput,
+    batch_mesh as batch_mesh,
     final_episode as final_episode,
     rollout as rollout,
     rollout_episode as rollout_episode,
@@ -31,8 +32,14 @@ from jaxnav.sim._metrics import (
     wilson_interval as wilson_interval,
 )
 from jaxnav.sim._observe import Observation as Observation, observe as observe
+from jaxnav.sim._options import KernelOptions as KernelOptions
 from jaxnav.sim._robots import (
+    ARM_BASE as ARM_BASE,
+    ARM_R1 as ARM_R1,
+    ARM_R_MAX as ARM_R_MAX,
     PointMass as PointMass,
+    Reach as Reach,
+    Robot as Robot,
     RPArm as RPArm,
     Scene as Scene,
     cartesian_velocity as cartesian_velocity,
@@ -52,16 +59,22 @@ from jaxnav.sim._workspace import (
 )
 
 __all__ = [
+    "ARM_BASE",
+    "ARM_R1",
+    "ARM_R_MAX",
     "EPISODE_FIELDS",
     "LYAPUNOV_TOL",
     "APFController",
     "ButcherTableau",
     "EULER",
     "Episodes",
+    "KernelOptions",
     "Observation",
     "PointMass",
     "RK4",
     "RPArm",
+    "Reach",
+    "Robot",
     "RolloutOutput",
     "Scene",
     "SimConfig",
@@ -71,6 +84,7 @@ __all__ = [
     "TeacherController",
     "Workspace",
     "WorkspaceConfig",
+    "batch_mesh",
     "cartesian_velocity",
     "final_episode",
     "horizon_steps",

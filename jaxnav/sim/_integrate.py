@@ -13,8 +13,8 @@ next step (the same call also gives the statuses), so a step costs four
 controller calls, not five. An episode that ends is frozen: its state no longer
 changes and its metrics stop accumulating.
 
-How the hot loop is kept fast on XLA CPU (each measured, see
-`jaxnav.bench`):
+How the hot loop is kept fast on XLA CPU (each a field of `KernelOptions`, the
+static argument every entry point passes down; each measured, see `jaxnav.bench`):
 
 - a two-component state is carried as one complex number, so each RK stage is
   computed by one fused loop rather than once per component;
@@ -23,13 +23,16 @@ How the hot loop is kept fast on XLA CPU (each measured, see
   reduction; bit-exact, gradient-neutral);
 - the nearest obstacle is one variadic reduction (`jaxnav.sim._observe.nearest`);
 - `sin`/`cos`/`atan2` are the polynomials of `jaxnav._fast.fastmath` in float32;
+- the controller runs through `jaxnav._fast.scalarize.scalarized`;
 - large batches are cut into chunks that keep the obstacle arrays in cache;
-- at top level the time loop is unrolled twice (`UNROLL`: fewer loop iterations
-  and buffer hand-overs; 1.1-1.3x, same bits).
+- at top level the time loop is unrolled (`KernelOptions.unroll`: fewer loop
+  iterations and buffer hand-overs; 1.1-1.3x, same bits), and the kernels carry
+  per-computation XLA options (`KernelOptions.compiler_options`).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from functools import partial
 from typing import NamedTuple
@@ -43,7 +46,8 @@ from jaxnav._checks import check_dtype, check_memory, is_traced
 from jaxnav._errors import JaxnavError
 from jaxnav.sim._config import SimConfig, obstacle_free_time, saved_instants, trajectory_bytes
 from jaxnav.sim._observe import clearance_offset
-from jaxnav.sim._robots import Aux, PointMass, Scene, vector_field
+from jaxnav.sim._options import DEFAULT_OPTIONS, KernelOptions, check_options
+from jaxnav.sim._robots import Aux, Scene, check_robot, vector_field
 from jaxnav.sim._solver import RK4, rk_step
 from jaxnav.sim._status import Status
 from jaxnav.sim._workspace import Workspace, validate_geometry
@@ -104,9 +108,9 @@ class RolloutOutput(NamedTuple):
 # ------------------------------------------------------------------ packing
 
 
-def _pack(y):
-    """A `[2]` real state as one complex scalar; any other state pytree is kept."""
-    if _TUNING["pack"] and isinstance(y, jax.Array) and y.shape == (2,) and jnp.issubdtype(y.dtype, jnp.floating):
+def _pack(y, opts: KernelOptions):
+    """A `[2]` real state as one complex scalar (with `opts.pack`); any other state pytree is kept."""
+    if opts.pack and isinstance(y, jax.Array) and y.shape == (2,) and jnp.issubdtype(y.dtype, jnp.floating):
         return jax.lax.complex(y[0], y[1])
     return y
 
@@ -117,28 +121,23 @@ def _unpack(z):
     return z
 
 
-# Private switches of the hot loop, for `jaxnav.bench`'s ablations; not an API.
-_TUNING = dict(store="cond", pack=True, devices="auto")
+# The kernels' XLA options with the default `KernelOptions` (recorded by `jaxnav.bench`).
+COMPILER_OPTIONS = DEFAULT_OPTIONS.compiler_options()
 
-# Per-computation XLA options of the top-level jitted entry points (no global flags
-# are set; other backends ignore CPU options), each measured with `jaxnav.bench`:
-# - 512-bit vectors where the CPU has them (AVX-512): 1.5-2x on the simulation loop;
-# - region-based copy insertion: without it XLA copies carry buffers of the time loop
-#   every step (memmove was 6 % of a profile); 1.2-1.3x, bit-identical results.
-# RK4 steps per iteration of the time loop in the top-level entry points (`rollout` on
-# concrete arrays, `final_batch`): 1.1-1.3x, same bits. Not under users' jit or grad:
-# inside checkpointed blocks unrolling made the backward pass slower and its compilation
-# several times longer (measured).
-UNROLL = 2
-# Below this many episodes a rollout's run time is small against its compilation, which
-# unrolling lengthens by about half, so small batches (figures, single scenarios) are
-# not unrolled.
-UNROLL_MIN_BATCH = 256
 
-COMPILER_OPTIONS = {
-    "xla_cpu_prefer_vector_width": 512,
-    "xla_cpu_copy_insertion_use_region_analysis": True,
-}
+@functools.cache
+def _jit_with(fun, static_argnames: tuple, compiler_options: tuple):
+    """`jax.jit(fun)` with these XLA options, one jit (and so one compilation cache) per set."""
+    return jax.jit(fun, static_argnames=static_argnames, compiler_options=dict(compiler_options))
+
+
+def top_level_jit(fun, static_argnames: tuple, options: KernelOptions):
+    """The jit of a top-level kernel that carries `options.compiler_options()`.
+
+    Compiler options are fixed when a function is jitted, so each set of them has a
+    jit of its own; with the default options every call gets the same one.
+    """
+    return _jit_with(fun, tuple(static_argnames), tuple(sorted(options.compiler_options().items())))
 
 
 def _one(cfg: SimConfig, dtype):
@@ -147,7 +146,7 @@ def _one(cfg: SimConfig, dtype):
     return jax.lax.stop_gradient(dt / dt)
 
 
-def _store(x, one):
+def _store(x, one, opts: KernelOptions):
     """The identity on `x`, which XLA CPU must compute once and store.
 
     XLA CPU re-computes a cheap producer inside every consumer it fuses into, and
@@ -156,9 +155,9 @@ def _store(x, one):
     K times per stage. A value passed through a `lax.cond` is materialised. The
     predicate is always true (`one` is 1.0, or NaN for a NaN `dt`); the other
     branch differs so that XLA cannot merge the two and drop the conditional. The
-    gradient passes through unchanged.
+    gradient passes through unchanged. `opts.store` chooses the mechanism.
     """
-    mode = _TUNING["store"]
+    mode = opts.store
     if mode == "none":
         return x
     if mode == "divide":  # a division by a traced 1.0 also works, at the price of a (complex) division
@@ -166,9 +165,9 @@ def _store(x, one):
     return jax.lax.cond(~(one < 0), lambda t: t, lambda t: jax.tree.map(jnp.negative, t), x)
 
 
-def _stored_real(a, one):
+def _stored_real(a, one, opts: KernelOptions):
     """A real scalar (per episode) computed once: divided by a traced 1.0, bit-exact."""
-    return a / one.astype(a.dtype) if _TUNING["store"] != "none" else a
+    return a / one.astype(a.dtype) if opts.store != "none" else a
 
 
 # ------------------------------------------------------------------ one episode
@@ -232,12 +231,12 @@ def _scene(ws1, cfg: SimConfig, robot) -> Scene:
     )
 
 
-def _packed_field(robot, controller, scene: Scene, one):
-    f = vector_field(robot, controller, scene)
+def _packed_field(robot, controller, scene: Scene, one, opts: KernelOptions):
+    f = vector_field(robot, controller, scene, scalarize=opts.scalarize)
 
     def fz(z):
         k, aux = f(_unpack(z))
-        return _store(_pack(k), one), aux
+        return _store(_pack(k, opts), one, opts), aux
 
     return fz
 
@@ -257,30 +256,37 @@ class EpisodeDynamics(NamedTuple):
     unpack: object  # z -> the robot state pytree
 
 
-def episode_dynamics(ws1, controller, cfg: SimConfig, robot) -> EpisodeDynamics:
+def episode_dynamics(
+    ws1, controller, cfg: SimConfig, robot, options: KernelOptions = DEFAULT_OPTIONS
+) -> EpisodeDynamics:
     """The scene, packed vector field and RK4 step of one workspace (no batch axis).
 
     For code that integrates episodes its own way (fine-tuning losses, diagnostics)
     with the rollout's arithmetic and speed.
+
+    Args:
+        ws1: the six arrays of one workspace (no batch axis).
+        controller, cfg, robot: as for `rollout`.
+        options: the `KernelOptions` whose `store`, `pack` and `scalarize` apply.
     """
     scene = _scene(ws1, cfg, robot)
     one = _one(cfg, scene.d0.dtype)
-    fz = _packed_field(robot, controller, scene, one)
+    fz = _packed_field(robot, controller, scene, one, options)
     dt = jnp.asarray(cfg.dt, scene.d0.dtype)
 
     def step(z, k1):
-        return _store(rk_step(RK4, lambda s: fz(s)[0], z, dt, k1), one)
+        return _store(rk_step(RK4, lambda s: fz(s)[0], z, dt, k1), one, options)
 
-    return EpisodeDynamics(scene, _pack(robot.init_state(ws1[0])), fz, step, _unpack)
+    return EpisodeDynamics(scene, _pack(robot.init_state(ws1[0]), options), fz, step, _unpack)
 
 
-def _episode_init(ws1, controller, cfg: SimConfig, robot):
+def _episode_init(ws1, controller, cfg: SimConfig, robot, opts: KernelOptions):
     """Scene and initial carry for one workspace (no batch axis)."""
     scene = _scene(ws1, cfg, robot)
     one = _one(cfg, scene.d0.dtype)
-    fz = _packed_field(robot, controller, scene, one)
+    fz = _packed_field(robot, controller, scene, one, opts)
     y0 = robot.init_state(ws1[0])
-    z0 = _pack(y0)
+    z0 = _pack(y0, opts)
     k1, aux = fz(z0)
     status = _status_of(robot, y0, _unpack(k1), aux, scene, cfg.target_radius)
     zero = jnp.zeros((), scene.d0.dtype)
@@ -299,21 +305,21 @@ def _episode_init(ws1, controller, cfg: SimConfig, robot):
     return scene, carry
 
 
-def _episode_step(c: Carry, i, scene: Scene, controller, cfg: SimConfig, robot) -> Carry:
+def _episode_step(c: Carry, i, scene: Scene, controller, cfg: SimConfig, robot, opts: KernelOptions) -> Carry:
     """One RK4 step of one episode; `i` is the number of steps taken before it."""
     dtype = scene.d0.dtype
     dt = jnp.asarray(cfg.dt, dtype)
     rT = jnp.asarray(cfg.target_radius, dtype)
     one = _one(cfg, dtype)
-    fz = _packed_field(robot, controller, scene, one)
+    fz = _packed_field(robot, controller, scene, one, opts)
     running = c.status == Status.TIMEOUT
-    z1 = _store(rk_step(RK4, lambda z: fz(z)[0], c.z, dt, c.k1), one)
+    z1 = _store(rk_step(RK4, lambda z: fz(z)[0], c.z, dt, c.k1), one, opts)
     k1n, auxn = fz(z1)
     # Computed once and stored: every carry update below reads them.
-    auxn = auxn._replace(d=_stored_real(auxn.d, one))
+    auxn = auxn._replace(d=_stored_real(auxn.d, one, opts))
     y1 = _unpack(z1)
     new = _status_of(robot, y1, _unpack(k1n), auxn, scene, rT)
-    new = _stored_real(new.astype(dtype), one).astype(jnp.int32)
+    new = _stored_real(new.astype(dtype), one, opts).astype(jnp.int32)
     ended = new != Status.TIMEOUT
     # Fraction of the step at which the target boundary was crossed (d is monotone
     # within a step for |eps| <= pi/2); 1 for every other ending.
@@ -432,13 +438,18 @@ def _scan_steps(step, carry, i0, n: int, remat, unroll: int = 1):
     return carry
 
 
-def _simulate_chunk(wsT, controller, cfg: SimConfig, robot, axes, *, trajectory: bool, remat, block: int, unroll: int):
+def _simulate_chunk(
+    wsT, controller, cfg: SimConfig, robot, axes, *, trajectory: bool, remat, block: int, opts: KernelOptions
+):
     """Runs one chunk whose arrays have the batch as their last axis."""
     ws_axes, ctl_axes, cfg_axes, robot_axes = axes
+    unroll = opts.unroll
 
-    init = jax.vmap(_episode_init, in_axes=(ws_axes, ctl_axes, cfg_axes, robot_axes), out_axes=-1)
+    init = jax.vmap(partial(_episode_init, opts=opts), in_axes=(ws_axes, ctl_axes, cfg_axes, robot_axes), out_axes=-1)
     scene, carry = init(wsT, controller, cfg, robot)
-    step_b = jax.vmap(_episode_step, in_axes=(-1, None, -1, ctl_axes, cfg_axes, robot_axes), out_axes=-1)
+    step_b = jax.vmap(
+        partial(_episode_step, opts=opts), in_axes=(-1, None, -1, ctl_axes, cfg_axes, robot_axes), out_axes=-1
+    )
 
     def step(c, i):
         return step_b(c, i, scene, controller, cfg, robot)
@@ -477,7 +488,7 @@ def _simulate_chunk(wsT, controller, cfg: SimConfig, robot, axes, *, trajectory:
     return finish(carry, scene, cfg)
 
 
-def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block: int) -> dict:
+def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block: int, opts: KernelOptions) -> dict:
     """Runs a queue of episodes (batch axis first) in `slots` lanes, to their ends.
 
     A lane whose episode has ended takes the next episode of the queue at the next
@@ -491,8 +502,8 @@ def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block
     s = max(1, min(int(slots), q))
     wsT = tuple(_minor(x) for x in ws)
     ws_axes = tuple(-1 for _ in ws)
-    init = jax.vmap(_episode_init, in_axes=(ws_axes, None, None, None), out_axes=-1)
-    step_b = jax.vmap(_episode_step, in_axes=(-1, -1, -1, None, None, None), out_axes=-1)
+    init = jax.vmap(partial(_episode_init, opts=opts), in_axes=(ws_axes, None, None, None), out_axes=-1)
+    step_b = jax.vmap(partial(_episode_step, opts=opts), in_axes=(-1, -1, -1, None, None, None), out_axes=-1)
     finish = jax.vmap(_episode_finish, in_axes=(-1, -1, None), out_axes=0)
     blk = max(1, min(int(block), cfg.steps))
     # Episodes start at block boundaries, so only a horizon that is not a multiple of the
@@ -520,7 +531,7 @@ def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block
             c1 = step_b(c, i + j, scene, controller, cfg, robot)
             return select(i + j < cfg.steps, c1, c) if ragged else c1
 
-        c = _scan_steps(step, c, 0, blk, False)
+        c = _scan_steps(step, c, 0, blk, False, opts.unroll)
         i = i + blk
         ended = (c.status != Status.TIMEOUT) | (i >= cfg.steps)
         res = finish(c, scene, cfg)
@@ -552,17 +563,25 @@ def _pad_batch(tree, flags, size: int):
 
 
 def _simulate_local(
-    args, flags, *, trajectory: bool, remat, block: int, chunk: int | None, unroll: int, slots: int | None = None
+    args,
+    flags,
+    *,
+    trajectory: bool,
+    remat,
+    block: int,
+    chunk: int | None,
+    opts: KernelOptions,
+    slots: int | None = None,
 ) -> dict:
     """`simulate` on one device: chunks of the batch, run one after the other, or lanes refilled."""
     ws, controller, cfg, robot = args
     if slots is not None:
-        return _simulate_refill(ws, controller, cfg, robot, slots=slots, block=block)
+        return _simulate_refill(ws, controller, cfg, robot, slots=slots, block=block, opts=opts)
     b = ws[0].shape[0]
-    k = ws[3].shape[1] + (0 if isinstance(robot, PointMass) else 1)
+    k = ws[3].shape[1] + robot.n_artificial
     size = chunk_size(b, k, jnp.dtype(ws[0].dtype).itemsize) if chunk is None else max(1, min(int(chunk), b))
     moved, axes = _axes_minor(args, flags)
-    run = partial(_simulate_chunk, axes=axes, trajectory=trajectory, remat=remat, block=block, unroll=unroll)
+    run = partial(_simulate_chunk, axes=axes, trajectory=trajectory, remat=remat, block=block, opts=opts)
     if size >= b:
         return run(*moved)
     n_chunks = -(-b // size)
@@ -580,13 +599,31 @@ def _simulate_local(
     return jax.tree.map(lambda a: a.reshape((n_chunks * size,) + a.shape[2:])[:b], stacked)
 
 
-def _devices_for(b: int) -> list:
-    """Local devices to split a batch over: all of them, at top level; one inside shard_map."""
-    if _TUNING["devices"] == 1 or b < 2:
+BATCH_AXIS = "jaxnav_batch"
+
+
+def batch_devices(options: KernelOptions = DEFAULT_OPTIONS) -> list:
+    """The local devices a top-level batch is split over: all of them with `devices="auto"`, else one."""
+    return jax.local_devices() if options.devices == "auto" else jax.local_devices()[:1]
+
+
+def batch_mesh(options: KernelOptions = DEFAULT_OPTIONS) -> jax.sharding.Mesh:
+    """The one-axis mesh (axis `BATCH_AXIS`) over `batch_devices(options)`.
+
+    `simulate` splits a batch over it with `shard_map`; `evaluate_arrays` places
+    each chunk on it beforehand, so that the split moves no data.
+    """
+    # Auto axes: XLA propagates a sharding placed on it through the while loops itself.
+    return jax.sharding.Mesh(np.array(batch_devices(options)), (BATCH_AXIS,), axis_types=(jax.sharding.AxisType.Auto,))
+
+
+def _devices_for(b: int, options: KernelOptions) -> list:
+    """Local devices to split a batch over: `batch_devices`, at top level; none inside shard_map."""
+    if b < 2:
         return []
     if jax.sharding.get_abstract_mesh().manual_axes:  # already inside a shard_map
         return []
-    devices = jax.local_devices()
+    devices = batch_devices(options)
     return devices if len(devices) > 1 else []
 
 
@@ -601,8 +638,8 @@ def simulate(
     block: int = 64,
     batched=None,
     chunk: int | None = None,
-    unroll: int = 1,
     slots: int | None = None,
+    options: KernelOptions = DEFAULT_OPTIONS,
 ) -> dict:
     """The batched driver behind `rollout`, `evaluate` and the single-episode functions.
 
@@ -621,17 +658,18 @@ def simulate(
         batched: optional pytree of bools `(ws, controller, cfg, robot)`; default:
             only the workspace arrays are batched.
         chunk: episodes per chunk and device (default `chunk_size(B, K)`).
-        unroll: RK4 steps per iteration of the time loop where it is not rematerialised
-            (same results; the top-level entry points use `UNROLL`).
         slots: without `trajectory` and with only the workspaces batched: run the
             batch as a queue in this many lanes, each lane taking the next episode
             once its own has ended (see `_simulate_refill`).
+        options: `KernelOptions`, static; `options.unroll` is used as given (RK4
+            steps per iteration of the time loop where it is not rematerialised):
+            entry points resolve it with `KernelOptions.for_call`.
 
     Returns:
         A dict of per-episode arrays with the leading batch axis (the fields of
         `RolloutOutput` but `times`).
     """
-    robot = PointMass() if robot is None else robot
+    robot = check_robot(robot)
     ws = tuple(ws)
     args = (ws, controller, cfg, robot)
     if batched is None:
@@ -645,21 +683,21 @@ def simulate(
         remat=remat,
         block=block,
         chunk=chunk,
-        unroll=unroll,
+        opts=options,
         slots=slots,
     )
     b = ws[0].shape[0]
-    devices = _devices_for(b)
+    devices = _devices_for(b, options)
     if not devices:
         return local(args)
     n = len(devices)
     size = -(-b // n) * n
-    mesh = jax.sharding.Mesh(np.array(devices), ("jaxnav_batch",))
+    mesh = batch_mesh(options)
     specs = jax.tree.map(
-        lambda f: jax.sharding.PartitionSpec("jaxnav_batch") if f else jax.sharding.PartitionSpec(), batched
+        lambda f: jax.sharding.PartitionSpec(BATCH_AXIS) if f else jax.sharding.PartitionSpec(), batched
     )
     sharded = jax.shard_map(
-        local, mesh=mesh, in_specs=(specs,), out_specs=jax.sharding.PartitionSpec("jaxnav_batch"), check_vma=False
+        local, mesh=mesh, in_specs=(specs,), out_specs=jax.sharding.PartitionSpec(BATCH_AXIS), check_vma=False
     )
     out = sharded(_pad_batch(args, batched, size))
     return jax.tree.map(lambda a: a[:b], out)
@@ -668,7 +706,7 @@ def simulate(
 # ------------------------------------------------------------------ public functions
 
 
-def rollout_episode(ws1, controller, cfg: SimConfig, robot=None, *, remat=False):
+def rollout_episode(ws1, controller, cfg: SimConfig, robot=None, *, remat=False, options: KernelOptions | None = None):
     """One episode with saved trajectory; `rollout` for a batch of one.
 
     Args:
@@ -676,37 +714,51 @@ def rollout_episode(ws1, controller, cfg: SimConfig, robot=None, *, remat=False)
             centers `[K, 2]`, radii `[K]`, mask `[K]`, size `[2]`.
         controller: a controller pytree (`eps = controller(obs)`).
         cfg: `SimConfig`; `steps` and `save_every` are static.
-        robot: `PointMass()` (default) or `RPArm(...)`.
+        robot: a `Robot`: `PointMass()` (default) or `RPArm(...)`.
         remat: rematerialisation in the backward pass (see `rollout`).
+        options: `KernelOptions` (default `KernelOptions()`); one episode is never unrolled.
 
     Returns:
         A dict of the per-episode fields of `RolloutOutput` (no batch axis).
     """
-    out = simulate(tuple(jnp.asarray(a)[None] for a in ws1), controller, cfg, robot, trajectory=True, remat=remat)
+    opts = check_options(options).for_call(1, nested=True)
+    ws_b = tuple(jnp.asarray(a)[None] for a in ws1)
+    out = simulate(ws_b, controller, cfg, robot, trajectory=True, remat=remat, options=opts)
     return jax.tree.map(lambda a: a[0], out)
 
 
-def _final_single(ws1, controller, cfg, robot, block):
-    out = simulate(tuple(a[None] for a in ws1), controller, cfg, robot, trajectory=False, block=block)
+def _final_single(ws1, controller, cfg, robot, block, opts):
+    out = simulate(tuple(a[None] for a in ws1), controller, cfg, robot, trajectory=False, block=block, options=opts)
     return jax.tree.map(lambda a: a[0], out)
 
 
-def final_episode(ws1, controller, cfg: SimConfig, robot=None, *, block: int = 64):
+def final_episode(
+    ws1, controller, cfg: SimConfig, robot=None, *, block: int = 64, options: KernelOptions | None = None
+):
     """One episode without trajectory, stopping early once it has ended.
 
-    A `while_loop` over blocks of `block` steps. Under `vmap` (as in `evaluate`)
-    it runs the batched driver directly (a `custom_vmap` rule): the episodes are
-    simulated together, batch as the minor axis, until every episode of a
-    chunk has ended, which gives the same bits as the full scan since ended
-    episodes are frozen. Not reverse-differentiable (use `rollout_episode`
-    for gradients).
+    A `while_loop` over blocks of `block` steps. Under `vmap` it runs the batched
+    driver directly (a `custom_vmap` rule): the episodes are simulated together,
+    batch as the minor axis, until every episode of a chunk has ended, which
+    gives the same bits as the full scan since ended episodes are frozen. Not
+    reverse-differentiable (use `rollout_episode` for gradients).
+
+    Args:
+        ws1, controller, cfg, robot: as for `rollout_episode`.
+        block: steps between early-exit checks.
+        options: `KernelOptions` (default `KernelOptions()`); run as a nested call
+            (one step per loop iteration).
+
+    Returns:
+        A dict of the per-episode fields of `RolloutOutput` but the trajectory (no batch axis).
     """
-    robot = PointMass() if robot is None else robot
+    robot = check_robot(robot)
+    opts = check_options(options).for_call(1, nested=True)
     ws1 = tuple(jnp.asarray(a) for a in ws1)
 
     @custom_vmap
     def run(ws1, controller, cfg, robot):
-        return _final_single(ws1, controller, cfg, robot, block)
+        return _final_single(ws1, controller, cfg, robot, block, opts)
 
     @run.def_vmap
     def run_batched(axis_size, in_batched, ws1, controller, cfg, robot):
@@ -714,7 +766,7 @@ def final_episode(ws1, controller, cfg: SimConfig, robot=None, *, block: int = 6
         # workspace arrays are all given one (broadcast if needed).
         ws_b = tuple(x if f else jnp.broadcast_to(x, (axis_size,) + x.shape) for x, f in zip(ws1, in_batched[0]))
         flags = (tuple(True for _ in ws_b),) + tuple(in_batched[1:])
-        out = simulate(ws_b, controller, cfg, robot, trajectory=False, block=block, batched=flags)
+        out = simulate(ws_b, controller, cfg, robot, trajectory=False, block=block, batched=flags, options=opts)
         return out, jax.tree.map(lambda _: True, out)
 
     return run(ws1, controller, cfg, robot)
@@ -726,6 +778,7 @@ def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
         raise JaxnavError(f"ws: expected a jaxnav.Workspace, got {type(ws).__name__}")
     if not isinstance(cfg, SimConfig):
         raise JaxnavError(f"cfg: expected a jaxnav.SimConfig, got {type(cfg).__name__}")
+    robot = check_robot(robot)
     check_dtype(ws.start.dtype, "ws.start")
     cfg.validate()
     if is_traced((ws, cfg)):
@@ -737,32 +790,31 @@ def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
             raise JaxnavError(f"{name}: expected shape {list(shape)}, got {list(getattr(ws, name).shape)}")
     if np.ndim(cfg.robot_radius) == 0 and np.ndim(cfg.target_radius) == 0:
         validate_geometry(ws, robot_radius=float(cfg.robot_radius), target_radius=float(cfg.target_radius))
-    if robot is not None and hasattr(robot, "validate"):
-        robot.validate(ws, cfg)
+    robot.validate(ws, cfg)
 
 
-def _rollout_impl(ws, controller, cfg, robot, remat=False, unroll=1):
-    return simulate(tuple(ws), controller, cfg, robot, trajectory=True, remat=remat, unroll=unroll)
+def _rollout_impl(ws, controller, cfg, robot, remat=False, options=DEFAULT_OPTIONS):
+    return simulate(tuple(ws), controller, cfg, robot, trajectory=True, remat=remat, options=options)
 
 
-# Two jits of the same function: the plain one nests inside users' jit and grad (where
-# compiler options do not apply); the other, for calls on concrete arrays, carries
-# COMPILER_OPTIONS.
-_rollout_batch = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"))
-_rollout_top = jax.jit(_rollout_impl, static_argnames=("remat", "unroll"), compiler_options=COMPILER_OPTIONS)
+_ROLLOUT_STATIC = ("remat", "options")
+# The plain jit nests inside users' jit and grad (where compiler options do not apply);
+# calls on concrete arrays run `top_level_jit`, which carries the options' XLA options.
+_rollout_nested = jax.jit(_rollout_impl, static_argnames=_ROLLOUT_STATIC)
 
 
-@partial(jax.jit, static_argnames=("block",), compiler_options=COMPILER_OPTIONS)
-def final_batch(ws: tuple, controller, cfg: SimConfig, robot=None, block: int = 64) -> dict:
-    """`vmap(final_episode)` over a batch, jit-compiled with `COMPILER_OPTIONS`.
+def rollout_kernel(options: KernelOptions = DEFAULT_OPTIONS):
+    """The jitted top-level rollout kernel for these options: `(ws, controller, cfg, robot, remat, options)`.
 
-    The per-episode arrays of `evaluate` for one chunk: every episode run to its
-    end (early exit per chunk), no trajectory.
+    What `rollout` runs on concrete arrays, with `options` already resolved by
+    `KernelOptions.for_call`; `jaxnav.bench` times it directly.
     """
-    return simulate(tuple(ws), controller, cfg, robot, trajectory=False, block=block, unroll=UNROLL)
+    return top_level_jit(_rollout_impl, _ROLLOUT_STATIC, options)
 
 
-def rollout(ws: Workspace, controller, cfg: SimConfig, robot=None, *, remat=False) -> RolloutOutput:
+def rollout(
+    ws: Workspace, controller, cfg: SimConfig, robot=None, *, remat=False, options: KernelOptions | None = None
+) -> RolloutOutput:
     """Simulates a batch of episodes and keeps their trajectories.
 
     Jit-compiled once per shape, controller type and static settings: changing the
@@ -773,30 +825,33 @@ def rollout(ws: Workspace, controller, cfg: SimConfig, robot=None, *, remat=Fals
         ws: a `Workspace` batch (`B` episodes, `K` obstacle slots).
         controller: `TeacherController()`, `APFController()`, `MLPController(...)`, ...
         cfg: a `SimConfig`.
-        robot: None or `PointMass()` for the point mass, `RPArm(...)` for the arm.
+        robot: a `Robot`: None or `PointMass()` for the point mass, `RPArm(...)` for the arm.
         remat: rematerialisation for reverse-mode gradients (`jax.checkpoint`):
             False keeps every step's intermediates; True checkpoints blocks of
             about `sqrt(n)` steps (n = `save_every`, or `steps` if 0), so only the
             block boundaries are stored and each block is recomputed once in the
             backward pass; an int sets the block size (1: every step).
+        options: `KernelOptions`, a static argument (default `KernelOptions()`).
 
     Returns:
         A `RolloutOutput`; `positions` is `[B, steps // save_every + 1, 2]`.
     """
-    robot = PointMass() if robot is None else robot
+    robot = check_robot(robot)
+    options = check_options(options)
     check_inputs(ws, cfg, robot)
     if not is_traced((ws, cfg)):
         check_memory(
-            trajectory_bytes(ws.batch_size, cfg, not isinstance(robot, PointMass), jnp.dtype(ws.start.dtype).itemsize),
+            trajectory_bytes(ws.batch_size, cfg, robot.has_joints, jnp.dtype(ws.start.dtype).itemsize),
             f"rollout: {ws.batch_size:,} episodes x {saved_instants(cfg):,} saved instants",
             "save fewer instants (a larger save_every), or use evaluate, which keeps no trajectory",
         )
     remat = remat if isinstance(remat, bool) else int(remat)
     if is_traced((ws, controller, cfg, robot)):
-        out = _rollout_batch(ws, controller, cfg, robot, remat=remat)
+        opts = options.for_call(ws.batch_size, nested=True)
+        out = _rollout_nested(ws, controller, cfg, robot, remat=remat, options=opts)
     else:
-        unroll = UNROLL if ws.batch_size >= UNROLL_MIN_BATCH else 1
-        out = _rollout_top(ws, controller, cfg, robot, remat=remat, unroll=unroll)
+        opts = options.for_call(ws.batch_size, nested=False)
+        out = rollout_kernel(options)(ws, controller, cfg, robot, remat=remat, options=opts)
     every = cfg.save_every or cfg.steps
     times = jnp.arange(saved_instants(cfg), dtype=ws.start.dtype) * every * jnp.asarray(cfg.dt, ws.start.dtype)
     return RolloutOutput(times=times, **out)

@@ -170,7 +170,7 @@ def geometry(pos, target, centers, offset, walls=None) -> Geometry:
 
     Split from `assemble` so that the integrator can run this part as array code
     (one fused reduction over the obstacles) and the rest, with the controller,
-    through `jaxnav.sim._robots.scalarized`. More than `NEAREST_CHUNK` obstacles are
+    through `jaxnav._fast.scalarize.scalarized`. More than `NEAREST_CHUNK` obstacles are
     reduced in chunks of that many, each computed from its own slice of `centers`
     (the same operations per obstacle, so the same bits as one reduction).
 

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav._checks import check_count, check_dtype
+from jaxnav._checks import check_count, check_dtype, robot_keyword
 from jaxnav._errors import JaxnavError
 
 # Where masked obstacle slots live: far outside any workspace, radius 1.
@@ -413,7 +413,9 @@ def _sample_block(key: jax.Array, c: WorkspaceConfig, arm_t) -> list:
     return arrays, ok
 
 
-def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, arm=None) -> Workspace:
+def sample_workspaces(
+    key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, robot=None, arm=None
+) -> Workspace:
     """Draws `n` random workspaces, vectorised in JAX.
 
     Obstacles are placed slot by slot, each from `config.candidates` uniform draws
@@ -427,11 +429,12 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
         key: a `jax.random.key`.
         n: number of workspaces, >= 1.
         config: a `WorkspaceConfig`; default 8 obstacles in 30 x 25.
-        arm: an `RPArm` (or anything with `r1`, `r_max`, `base`): start and target are
-            then drawn inside its reach, the annulus `r1 < |x - base| < r1 + r_max`
-            (keeping `clearance` from the singularity disk inflated by the robot
-            radius and `margin` from the outer rim), and obstacles keep
-            `obstacle_gap` from the singularity disk.
+        robot: a `jaxnav.Robot` (None: the point mass). Where its `reach()` is an
+            annulus (the `RPArm`'s `r1 < |x - base| < r1 + r_max`), start and target
+            are drawn inside it (keeping `clearance` from the singularity disk
+            inflated by the robot radius and `margin` from the outer rim), and
+            obstacles keep `obstacle_gap` from the singularity disk.
+        arm: deprecated name of `robot` (a `DeprecationWarning`).
 
     Returns:
         A `Workspace` with `B = n` and `K = max(config.n_obstacles[1], 1)`.
@@ -443,10 +446,9 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
     c = config or WorkspaceConfig()
     c.check()
     n = check_count(n, "n")
-    arm_t = None
-    if arm is not None:
-        validate_arm_params(arm.r1, arm.r_max, arm.base)
-        arm_t = (float(arm.r1), float(arm.r_max), float(arm.base[0]), float(arm.base[1]))
+    robot = robot_keyword(robot, arm, "sample_workspaces")
+    reach = None if robot is None else robot.reach()
+    arm_t = None if reach is None else (reach.r1, reach.r_max, reach.base[0], reach.base[1])
     blocks, n_bad = [], 0
     for j in range(-(-n // SAMPLE_BLOCK)):
         arrays, ok = _sample_block(jax.random.fold_in(key, j), c, arm_t)
@@ -460,7 +462,7 @@ def sample_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = N
             f"sample_workspaces: {n_bad} workspaces could not be drawn after "
             f"{c.max_rounds} rounds of {c.candidates} candidates; the request is too dense "
             f"(fewer or smaller obstacles, a smaller gap or clearance, or a shorter min_start_target"
-            + (", or targets and starts that fit the arm's reach" if arm is not None else "")
+            + (", or targets and starts that fit the arm's reach" if reach is not None else "")
             + ")"
         )
     start, target, centers, radii, mask = (
@@ -534,17 +536,21 @@ def pad_obstacles(ws: Workspace, k: int) -> Workspace:
     )
 
 
-def sample_shares(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, shares: int = 1, arm=None):
+def sample_shares(
+    key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, shares: int = 1, robot=None, arm=None
+):
     """`n` workspaces drawn as `shares` equal parts, part `p` from `fold_in(key, p)`.
 
     This is how each process of a multi-host run draws its own part
     (`sample_workspaces(fold_in(key, process_index), n // shares)`); drawing all
     parts in one process gives the same episodes. `shares=1` is plain
-    `sample_workspaces(key, n)`.
+    `sample_workspaces(key, n)`. `robot` as for `sample_workspaces` (`arm`: its
+    deprecated name).
     """
+    robot = robot_keyword(robot, arm, "sample_shares")
     if shares == 1:
-        return sample_workspaces(key, n, config, arm=arm)
+        return sample_workspaces(key, n, config, robot=robot)
     if shares < 1 or n % shares:
         raise JaxnavError(f"shares: {shares} must be >= 1 and divide n = {n}")
-    parts = [sample_workspaces(jax.random.fold_in(key, p), n // shares, config, arm=arm) for p in range(shares)]
+    parts = [sample_workspaces(jax.random.fold_in(key, p), n // shares, config, robot=robot) for p in range(shares)]
     return Workspace(*(jnp.concatenate(leaves) for leaves in zip(*parts)))
