@@ -21,7 +21,7 @@ PUBLIC = (
     "TeacherController APFController StraightController MLPController RPArm PointMass Status Summary Episodes "
     "JaxnavError RK4 ButcherTableau rk_step sweep evaluate_resumable teacher_demonstrations paper_demonstrations "
     "Dataset save_dataset load_dataset TrainConfig train_networks train_controller evaluate_networks save_mlp "
-    "load_mlp SliderRecorder init_mlp mlp_apply FinetuneConfig finetune evaluate_suite sample_suite"
+    "load_mlp SliderRecorder init_mlp mlp_apply FinetuneConfig finetune evaluate_suite sample_suite Robot KernelOptions"
 ).split()
 
 SUBPACKAGES = ("sim", "runs", "learn", "env", "viz", "paper", "bench", "cli")

@@ -56,7 +56,7 @@ def test_eq4_is_the_jacobian_inverse_of_the_forward_kinematics():
 
 def _joint_vs_cartesian(dt: float, controller, n: int = 6):
     arm = jaxnav.RPArm(r1=5.0, r_max=30.0)
-    ws = jaxnav.sample_workspaces(jax.random.key(3), n, jaxnav.WorkspaceConfig(n_obstacles=(4, 6)), arm=arm)
+    ws = jaxnav.sample_workspaces(jax.random.key(3), n, jaxnav.WorkspaceConfig(n_obstacles=(4, 6)), robot=arm)
     horizon = 20.0
     cfg = jaxnav.SimConfig(dt=dt, steps=int(round(horizon / dt)), save_every=int(round(5.0 / dt)))
     joint = jaxnav.rollout(ws, controller, cfg, robot=arm)
@@ -132,7 +132,7 @@ def test_joint_limit_status():
 
 def test_every_controller_runs_on_the_arm():
     arm = jaxnav.RPArm(r1=5.0, r_max=30.0)
-    ws = jaxnav.sample_workspaces(jax.random.key(1), 32, arm=arm)
+    ws = jaxnav.sample_workspaces(jax.random.key(1), 32, robot=arm)
     cfg = jaxnav.SimConfig(steps=2000, save_every=0)
     for ctl in (jaxnav.TeacherController(), jaxnav.APFController()):
         s = jaxnav.evaluate(ws, ctl, cfg, robot=arm)
@@ -142,7 +142,7 @@ def test_every_controller_runs_on_the_arm():
 def test_arm_sampling_respects_reach():
     arm = jaxnav.RPArm(r1=4.0, r_max=18.0, base=(2.0, 3.0))
     c = jaxnav.WorkspaceConfig(n_obstacles=(2, 6))
-    ws = jaxnav.sample_workspaces(jax.random.key(5), 500, c, arm=arm)
+    ws = jaxnav.sample_workspaces(jax.random.key(5), 500, c, robot=arm)
     base = np.array(arm.base)
     for p, extra in ((ws.start, 0.0), (ws.target, c.target_radius)):
         rho = np.linalg.norm(np.asarray(p) - base, axis=-1)
@@ -173,4 +173,4 @@ def test_bad_arm_input(arm, start, target, match):
 
 def test_bad_arm_sampling_input():
     with pytest.raises(jaxnav.JaxnavError, match="r1"):
-        jaxnav.sample_workspaces(jax.random.key(0), 4, arm=jaxnav.RPArm(r1=-3.0))
+        jaxnav.sample_workspaces(jax.random.key(0), 4, robot=jaxnav.RPArm(r1=-3.0))

@@ -65,7 +65,7 @@ def test_few_lanes_refilled_many_times(steps):
 
 def test_queue_equals_chunks_for_the_arm():
     arm = jaxnav.RPArm(r1=5.0, r_max=30.0, base=(0.0, 0.0))
-    ws = jaxnav.sample_workspaces(jax.random.key(4), 24, jaxnav.WorkspaceConfig(n_obstacles=(2, 5)), arm=arm)
+    ws = jaxnav.sample_workspaces(jax.random.key(4), 24, jaxnav.WorkspaceConfig(n_obstacles=(2, 5)), robot=arm)
     cfg = jaxnav.SimConfig(steps=1500, save_every=0)
     plain = evaluate_arrays(ws, jaxnav.TeacherController(), cfg, robot=arm, chunk_size=8, length_aware=False)
     queued = evaluate_arrays(ws, jaxnav.TeacherController(), cfg, robot=arm, chunk_size=10)
