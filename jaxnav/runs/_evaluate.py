@@ -44,12 +44,17 @@ _EVALUATE_STATIC = ("slots", "block", "options")
 def evaluation_kernel(options: KernelOptions = DEFAULT_OPTIONS):
     """The jitted evaluation kernel for these options: one call runs one chunk to its episodes' ends.
 
-    Called as `kernel(ws, controller, cfg, robot, slots=..., options=...)` with
-    `ws` the six workspace arrays of a chunk (batch axis first), `slots` the lanes
-    of the length-aware queue (None: the chunk runs side by side until its slowest
-    episode has ended) and `options` resolved by `KernelOptions.for_call`. Returns
-    the per-episode arrays of `EPISODE_FIELDS`, `[chunk]` each. Its compilation
-    cache (`._cache_size()`) counts the evaluation compilations of a process.
+    Args:
+        options: the `KernelOptions` whose XLA options the kernel carries.
+
+    Returns:
+        The jitted kernel (the same object for the same XLA options), called as
+        `kernel(ws, controller, cfg, robot, slots=..., options=...)` with `ws` the six
+        workspace arrays of a chunk (batch axis first), `slots` the lanes of the
+        length-aware queue (None: the chunk runs side by side until its slowest
+        episode has ended) and `options` resolved by `KernelOptions.for_call`; it
+        returns the per-episode arrays of `EPISODE_FIELDS`, `[chunk]` each. Its
+        compilation cache (`._cache_size()`) counts the evaluation compilations.
     """
     return top_level_jit(_evaluate_impl, _EVALUATE_STATIC, options)
 

@@ -136,6 +136,14 @@ def top_level_jit(fun, static_argnames: tuple, options: KernelOptions):
 
     Compiler options are fixed when a function is jitted, so each set of them has a
     jit of its own; with the default options every call gets the same one.
+
+    Args:
+        fun: the kernel's Python function.
+        static_argnames: its static arguments (`options` among them).
+        options: the `KernelOptions` whose XLA options the jit carries.
+
+    Returns:
+        The jitted function (the same object for the same function and XLA options).
     """
     return _jit_with(fun, tuple(static_argnames), tuple(sorted(options.compiler_options().items())))
 
@@ -603,7 +611,14 @@ BATCH_AXIS = "jaxnav_batch"
 
 
 def batch_devices(options: KernelOptions = DEFAULT_OPTIONS) -> list:
-    """The local devices a top-level batch is split over: all of them with `devices="auto"`, else one."""
+    """The local devices a top-level batch is split over.
+
+    Args:
+        options: `KernelOptions`; its `devices` field decides.
+
+    Returns:
+        Every local device with `devices="auto"`, else the first one alone.
+    """
     return jax.local_devices() if options.devices == "auto" else jax.local_devices()[:1]
 
 
@@ -612,6 +627,12 @@ def batch_mesh(options: KernelOptions = DEFAULT_OPTIONS) -> jax.sharding.Mesh:
 
     `simulate` splits a batch over it with `shard_map`; `evaluate_arrays` places
     each chunk on it beforehand, so that the split moves no data.
+
+    Args:
+        options: `KernelOptions` (its `devices` field).
+
+    Returns:
+        A `jax.sharding.Mesh` with one axis, `BATCH_AXIS`, of automatic type.
     """
     # Auto axes: XLA propagates a sharding placed on it through the while loops itself.
     return jax.sharding.Mesh(np.array(batch_devices(options)), (BATCH_AXIS,), axis_types=(jax.sharding.AxisType.Auto,))
@@ -804,10 +825,16 @@ _rollout_nested = jax.jit(_rollout_impl, static_argnames=_ROLLOUT_STATIC)
 
 
 def rollout_kernel(options: KernelOptions = DEFAULT_OPTIONS):
-    """The jitted top-level rollout kernel for these options: `(ws, controller, cfg, robot, remat, options)`.
+    """The jitted top-level rollout kernel for these options.
 
-    What `rollout` runs on concrete arrays, with `options` already resolved by
-    `KernelOptions.for_call`; `jaxnav.bench` times it directly.
+    What `rollout` runs on concrete arrays; `jaxnav.bench` times it directly.
+
+    Args:
+        options: the `KernelOptions` whose XLA options the kernel carries.
+
+    Returns:
+        A jitted `(ws, controller, cfg, robot, remat=..., options=...) -> dict`, whose
+        `options` (static) are resolved by `KernelOptions.for_call`.
     """
     return top_level_jit(_rollout_impl, _ROLLOUT_STATIC, options)
 

@@ -73,11 +73,14 @@ class KernelOptions:
             raise JaxnavError(f"vector_width: need None or a positive number of bits, got {self.vector_width!r}")
 
     def replace(self, **changes) -> KernelOptions:
-        """A copy with some fields changed (validated)."""
+        """A copy with the fields in `changes` changed (validated); returns the new `KernelOptions`."""
         return dataclasses.replace(self, **changes)
 
     def compiler_options(self) -> dict:
-        """The per-computation XLA options of the top-level kernels (no global flags; other backends ignore them)."""
+        """The per-computation XLA options of the top-level kernels, as a dict for `jax.jit(compiler_options=...)`.
+
+        No global flags are set; other backends than XLA CPU ignore these options.
+        """
         opts = {}
         if self.vector_width is not None:
             opts["xla_cpu_prefer_vector_width"] = int(self.vector_width)
@@ -109,7 +112,7 @@ DEFAULT_OPTIONS = KernelOptions()
 
 
 def check_options(options) -> KernelOptions:
-    """`options`, or the defaults for None; anything else is refused."""
+    """`options`, or `DEFAULT_OPTIONS` for None; anything but a `KernelOptions` raises `JaxnavError`."""
     if options is None:
         return DEFAULT_OPTIONS
     if not isinstance(options, KernelOptions):

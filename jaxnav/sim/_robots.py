@@ -300,7 +300,7 @@ class RPArm:
 
 
 def check_robot(robot) -> Robot:
-    """`robot`, or `PointMass()` for None; anything that is not a `Robot` is refused."""
+    """`robot`, or `PointMass()` for None; anything that is not a `Robot` raises `JaxnavError`."""
     if robot is None:
         return PointMass()
     if not isinstance(robot, Robot):
@@ -319,6 +319,9 @@ def vector_field(robot, controller, scene: Scene, *, scalarize: bool = True):
         controller: a controller pytree.
         scene: the episode's `Scene`.
         scalarize: as for `cartesian_velocity`.
+
+    Returns:
+        `f(state) -> (state derivative, Aux)` for one episode (no batch axis).
     """
 
     def f(state):
