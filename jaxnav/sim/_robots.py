@@ -1,9 +1,9 @@
 """Robots: the state, its map to the plane, and the vector fields of eq. (3) and (4).
 
-A robot is a pytree whose leaves are its physical parameters. It maps its state
-to the controlled point (`position`), turns a Cartesian velocity of that point
-into a state derivative (`state_velocity`), may add artificial obstacles, and
-says when the state leaves its limits. The velocity law and the controller are
+A robot is a pytree whose leaves are its physical parameters, and implements the
+`Robot` protocol: it maps its state to the controlled point (`position`), turns a
+Cartesian velocity of that point into a state derivative (`state_velocity`), may
+add artificial obstacles, and says when the state leaves its limits. The velocity law and the controller are
 shared by all robots (`cartesian_velocity`), so the arm runs exactly the point
 mass's law at its gripper.
 """
