@@ -274,8 +274,13 @@ def episode_dynamics(
 
     Args:
         ws1: the six arrays of one workspace (no batch axis).
-        controller, cfg, robot: as for `rollout`.
+        controller: the controller, as for `rollout`.
+        cfg: a `SimConfig`, as for `rollout`.
+        robot: a `Robot`, as for `rollout`.
         options: the `KernelOptions` whose `store`, `pack` and `scalarize` apply.
+
+    Returns:
+        An `EpisodeDynamics`.
     """
     scene = _scene(ws1, cfg, robot)
     one = _one(cfg, scene.d0.dtype)
@@ -765,7 +770,10 @@ def final_episode(
     reverse-differentiable (use `rollout_episode` for gradients).
 
     Args:
-        ws1, controller, cfg, robot: as for `rollout_episode`.
+        ws1: the six arrays of one workspace (no batch axis), as for `rollout_episode`.
+        controller: the controller, as for `rollout_episode`.
+        cfg: a `SimConfig`, as for `rollout_episode`.
+        robot: a `Robot`, as for `rollout_episode`.
         block: steps between early-exit checks.
         options: `KernelOptions` (default `KernelOptions()`); run as a nested call
             (one step per loop iteration).
