@@ -241,7 +241,7 @@ class NavEnv(environment.Environment[EnvState, EnvParams]):
         config = WorkspaceConfig() if config is None else config
         cfg = SimConfig(robot_radius=config.robot_radius, target_radius=config.target_radius) if cfg is None else cfg
         robot = kw.get("robot")
-        return cls(sample_workspaces(key, n, config, arm=robot if isinstance(robot, RPArm) else None), cfg, **kw)
+        return cls(sample_workspaces(key, n, config, robot=robot), cfg, **kw)
 
     @classmethod
     def from_suite(cls, name: str, key, n: int, *, split: str = "train", base_cfg: SimConfig | None = None, **kw):
