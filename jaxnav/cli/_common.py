@@ -113,14 +113,13 @@ def sample(n: int, robot, wcfg: WorkspaceConfig, *, seed: int | None = None, key
 
     With `shares = P`, drawn as the P parts of a P-process run (`sample_shares`).
     """
-    arm = robot if isinstance(robot, RPArm) else None
     key = jax.random.key(seed) if key is None else key
     if shares > 1 and n % shares:
         raise JaxnavError(f"--shares: {shares} does not divide --n {n}")
     try:
         if shares > 1:
-            return sample_shares(key, n, wcfg, shares=shares, arm=arm)
-        return sample_workspaces(key, n, wcfg, arm=arm)
+            return sample_shares(key, n, wcfg, shares=shares, robot=robot)
+        return sample_workspaces(key, n, wcfg, robot=robot)
     except JaxnavError as e:
         raise with_arm_hint(e, robot) from None
 

@@ -182,14 +182,13 @@ def _run_distributed(args, report, controller, robot, cfg: SimConfig, wcfg: Work
     """One process of `evaluate --distributed`: its share, the gathered summary, files from process 0."""
     from jaxnav.runs import _distributed as distributed
     from jaxnav.runs._evaluate import Progress
-    from jaxnav.sim._robots import RPArm
 
     pid, count = jax.process_index(), jax.process_count()
     if args.n % count:
         raise JaxnavError(f"--n: {args.n} episodes do not split evenly over {count} processes")
     key = jax.random.key(args.seed)
     try:
-        local = distributed.process_share(key, args.n, wcfg, arm=robot if isinstance(robot, RPArm) else None)
+        local = distributed.process_share(key, args.n, wcfg, robot=robot)
     except JaxnavError as e:
         raise with_arm_hint(e, robot) from None
     pairs = distributed.horizon_pairs(local)
