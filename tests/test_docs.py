@@ -117,3 +117,34 @@ def test_a_wrong_parameter_name_breaks_the_strict_build(tmp_path):
     run = _build(config, tmp_path / "site")
     assert run.returncode != 0
     assert "does not appear in the function signature" in run.stdout + run.stderr
+
+
+def _resolves(name: str) -> bool:
+    """Whether the dotted `jaxnav...` path names a module or an attribute reachable from one."""
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        try:
+            for part in parts[i:]:
+                obj = getattr(obj, part)
+        except AttributeError:
+            return False
+        return True
+    return False
+
+
+def test_every_dotted_path_in_docs_and_docstrings_resolves():
+    """Every dotted jaxnav path named in backticks in the repository (but the history) exists."""
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    bad = set()
+    for f in files:
+        if not f.endswith((".py", ".md", ".ipynb")) or f == "CHANGELOG.md" or not (ROOT / f).exists():
+            continue
+        for m in re.finditer(r"`(jaxnav(?:\.\w+)+)(?:\(\))?`", (ROOT / f).read_text()):
+            if not _resolves(m.group(1)):
+                bad.add(f"{f}: {m.group(1)}")
+    assert not bad, "dotted paths that do not resolve:\n" + "\n".join(sorted(bad))
+    assert not _resolves("jaxnav.sim.no_such_name") and _resolves("jaxnav.sim.rollout")

@@ -29,6 +29,7 @@ from jaxnav.learn._train import (
     TrainConfig as TrainConfig,
     TrainReport as TrainReport,
     evaluate_networks as evaluate_networks,
+    history_rows as history_rows,
     train_controller as train_controller,
     train_networks as train_networks,
 )
@@ -49,6 +50,7 @@ __all__ = [
     "evaluate_networks",
     "finetune",
     "hard_workspaces",
+    "history_rows",
     "init_mlp",
     "load_dataset",
     "load_mlp",
