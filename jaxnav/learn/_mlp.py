@@ -102,7 +102,7 @@ class MLPController:
         act2: (hidden, output) activations of ANN2, default sigmoid, sigmoid.
         fast: float32 forward passes through `jaxnav.learn._nn.net_apply_fast` (sigmoids
             written through tanh, scaling folded into the first layer,
-            `jaxnav._fast.fastmath.tanh`): 1.3x on an MLP rollout, statuses equal to the
+            `jaxnav._fast.fastmath.tanh`): faster MLP rollouts, statuses equal to the
             float64 plain formulas on >= 99.9 % of episodes (tests/test_fastpath.py).
             False: `jaxnav.learn._nn.net_apply`, the plain formulas. Float64 is always plain.
     """

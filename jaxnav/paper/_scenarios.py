@@ -66,7 +66,7 @@ from typing import NamedTuple
 import numpy as np
 
 from jaxnav.sim._config import SimConfig, horizon_steps
-from jaxnav.sim._robots import RPArm
+from jaxnav.sim._robots import ARM_BASE, ARM_R1, ARM_R_MAX, RPArm
 from jaxnav.sim._workspace import Workspace, make_workspaces, validate_arm
 
 FIG7: dict[str, dict] = {
@@ -152,7 +152,7 @@ def fig7_workspaces(cfg: SimConfig | None = None) -> Workspace:
     return _scenario_workspace(list(FIG7), cfg or SimConfig())
 
 
-FIG9_ARM = dict(r1=5.0, r_max=30.0, base=(0.0, 0.0))
+FIG9_ARM = dict(r1=ARM_R1, r_max=ARM_R_MAX, base=ARM_BASE)
 """The arm of the Fig. 9 scenarios: anchored at the workspace's corner origin, as in the paper."""
 
 FIG9: dict[str, dict] = {

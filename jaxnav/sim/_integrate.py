@@ -26,7 +26,7 @@ static argument every entry point passes down; each measured, see `jaxnav.bench`
 - the controller runs through `jaxnav._fast.scalarize.scalarized`;
 - large batches are cut into chunks that keep the obstacle arrays in cache;
 - at top level the time loop is unrolled (`KernelOptions.unroll`: fewer loop
-  iterations and buffer hand-overs; 1.1-1.3x, same bits), and the kernels carry
+  iterations and buffer hand-overs, with the same bits), and the kernels carry
   per-computation XLA options (`KernelOptions.compiler_options`).
 """
 
