@@ -51,6 +51,7 @@ from jaxnav._errors import JaxnavError
 from jaxnav.learn import ENCODINGS, encode
 from jaxnav.runs import sample_suite
 from jaxnav.sim import (
+    KernelOptions,
     PointMass,
     RPArm,
     Scene,
@@ -65,6 +66,9 @@ from jaxnav.sim import (
 )
 from jaxnav.sim._integrate import Carry, _episode_init, _episode_step, _one, _packed_field, _unpack, check_inputs
 from jaxnav.sim._observe import FAR
+
+# The kernel switches of the environment's step: the defaults, as `jaxnav.rollout` uses them.
+_OPTIONS = KernelOptions()
 
 FEATURE_BOUNDS = {
     # (low, high) of each raw feature; unit-vector entries and angles keep float32 round-off.
@@ -299,7 +303,7 @@ class NavEnv(environment.Environment[EnvState, EnvParams]):
         ws1 = tuple(leaf[world] for leaf in params.worlds)
         cfg = self._sim_config(params)
         ctl = self._controller(jnp.zeros((), ws1[0].dtype))
-        scene, carry = _episode_init(ws1, ctl, cfg, self.robot)
+        scene, carry = _episode_init(ws1, ctl, cfg, self.robot, _OPTIONS)
         dtype = scene.d0.dtype
         t_star = obstacle_free_time(scene.d0, scene.v0, jnp.asarray(params.target_radius, dtype))
         limit = jnp.ceil(jnp.asarray(params.horizon_factor, dtype) * t_star / jnp.asarray(params.dt, dtype))
@@ -317,8 +321,8 @@ class NavEnv(environment.Environment[EnvState, EnvParams]):
         ctl = self._controller(eps)
         # The carry's derivative belongs to the previous action: the first RK4 stage is
         # evaluated again with this step's turn.
-        k1, aux = _packed_field(self.robot, ctl, scene, _one(cfg, dtype))(c.z)
-        c1 = _episode_step(c._replace(k1=k1, eps=aux.eps), state.time, scene, ctl, cfg, self.robot)
+        k1, aux = _packed_field(self.robot, ctl, scene, _one(cfg, dtype), _OPTIONS)(c.z)
+        c1 = _episode_step(c._replace(k1=k1, eps=aux.eps), state.time, scene, ctl, cfg, self.robot, _OPTIONS)
         status = c1.status
         terminated = status != Status.TIMEOUT
         reached = status == Status.REACHED
