@@ -149,13 +149,14 @@ STEPS_HINT = "take a larger --dt, a smaller --horizon-factor or a fixed --steps"
 
 
 def check_horizon_bound(
-    wcfg: WorkspaceConfig, *, steps: int | None, horizon_factor: float, dt, v0, target_radius, multiple: int = 1
+    wcfg: WorkspaceConfig, cfg: SimConfig, *, steps: int | None, horizon_factor: float, multiple: int = 1
 ) -> int:
     """Without `steps`, refuses a horizon that overflows the step counter before any workspace is drawn.
 
     The bound is the horizon of the closest start and target that sampling allows
-    (`min_start_target` apart, `t*` grows with the distance): if even that one is too
-    long, every draw is. Longer draws are caught by `horizon_steps` after sampling.
+    (`min_start_target` apart, `t*` grows with the distance), at `cfg`'s `dt`, `v0` and
+    target radius: if even that one is too long, every draw is. Longer draws are caught
+    by `horizon_steps` after sampling.
 
     Returns:
         `steps` if given, else the bound: the fewest steps the chosen horizon can have.
@@ -163,11 +164,11 @@ def check_horizon_bound(
     if steps is not None:
         return steps
     d0 = float(wcfg.min_start_target)
-    t_star = max(0.0, float(obstacle_free_time(d0, float(v0), float(target_radius))))
+    t_star = max(0.0, float(obstacle_free_time(d0, float(cfg.v0), float(cfg.target_radius))))
     seconds = horizon_factor * t_star
     what = f"--horizon-factor {horizon_factor:g} x t* = {t_star:.4g} s of the closest start and target"
-    check_horizon(seconds, float(dt), multiple, what, hint=STEPS_HINT)
-    return max(1, math.ceil(max(1.0, seconds / float(dt)) / multiple) * multiple)
+    check_horizon(seconds, float(cfg.dt), multiple, what, hint=STEPS_HINT)
+    return max(1, math.ceil(max(1.0, seconds / float(cfg.dt)) / multiple) * multiple)
 
 
 def workspace_bytes(k: int) -> int:

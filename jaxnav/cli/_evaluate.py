@@ -138,11 +138,9 @@ def run(args) -> int:
     cfg, wcfg = opt.sim_config(args, steps=args.steps or 1, save_every=0), opt.workspace_config(args)
     check_horizon_bound(
         wcfg,
+        cfg,
         steps=args.steps,
         horizon_factor=args.horizon_factor,
-        dt=cfg.dt,
-        v0=cfg.v0,
-        target_radius=cfg.target_radius,
     )
     check_sampling_memory(args.n, wcfg.n_obstacles[1], f"--n {args.n:,}", per_episode=EPISODE_BYTES)
     if args.distributed:  # before any other JAX call (loading --params included)

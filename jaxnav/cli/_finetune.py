@@ -209,11 +209,9 @@ def run(args) -> int:
     wcfg = opt.workspace_config(args)
     check_horizon_bound(
         wcfg,
+        cfg,
         steps=args.eval_steps,
         horizon_factor=args.horizon_factor,
-        dt=cfg.dt,
-        v0=cfg.v0,
-        target_radius=cfg.target_radius,
     )
     n = args.eval_n + args.val_n + args.pool_n + fc.batch
     check_sampling_memory(n, wcfg.n_obstacles[1], "--eval-n, --val-n, --pool-n and --batch", 2 * EPISODE_BYTES)

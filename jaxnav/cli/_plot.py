@@ -142,11 +142,9 @@ def run(args) -> int:
         )
         check_horizon_bound(
             wcfg,
+            cfg,
             steps=args.steps,
             horizon_factor=args.horizon_factor,
-            dt=cfg.dt,
-            v0=cfg.v0,
-            target_radius=cfg.target_radius,
         )
     if args.steps is not None:
         check_trajectory_memory(1 if n is None else n, cfg, arm, controllers=len(args.controller))

@@ -188,11 +188,9 @@ def run(args) -> int:
     # One horizon serves the whole grid: that of the smallest dt and v0 (the sweep rounds it to 64).
     check_horizon_bound(
         wbase,
+        base.replace(dt=min(grid.get("dt", [_DT])), v0=min(grid.get("v0", [_V0]))),
         steps=args.steps,
         horizon_factor=args.horizon_factor,
-        dt=min(grid.get("dt", [_DT])),
-        v0=min(grid.get("v0", [_V0])),
-        target_radius=args.target_radius,
         multiple=64,
     )
     settings = len(grid.get("n_obstacles", [None])) * len(grid.get("radius_range", [None]))

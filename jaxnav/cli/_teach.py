@@ -70,11 +70,9 @@ def run(args) -> int:
     wcfg = opt.workspace_config(args)
     steps = check_horizon_bound(
         wcfg,
+        cfg,
         steps=args.steps,
         horizon_factor=args.horizon_factor,
-        dt=cfg.dt,
-        v0=cfg.v0,
-        target_radius=cfg.target_radius,
         multiple=args.stride,
     )
     chunk = min(512, args.n_workspaces) if args.chunk is None else args.chunk
