@@ -65,6 +65,23 @@ def check_count(value, name: str, minimum: int = 1) -> int:
     return count
 
 
+def as_key(key, name: str = "key") -> jax.Array:
+    """A JAX PRNG key: a `jax.random.key(...)`, a raw `uint32[2]` key, or an int seed.
+
+    Raises:
+        JaxnavError: for anything else (a bool, a float, an array of another shape).
+    """
+    if isinstance(key, (int, np.integer)) and not isinstance(key, (bool, np.bool_)):
+        if not 0 <= int(key) < 2**32:
+            raise JaxnavError(f"{name}: an int seed must lie in [0, 2^32), got {int(key)}")
+        return jax.random.key(int(key))
+    if isinstance(key, jax.Array) and jnp.issubdtype(key.dtype, jax.dtypes.prng_key) and key.shape == ():
+        return key
+    if isinstance(key, (jax.Array, np.ndarray)) and key.dtype == np.uint32 and key.shape == (2,):
+        return key
+    raise JaxnavError(f"{name}: expected jax.random.key(seed) or an int seed, got {type(key).__name__}")
+
+
 def check_steps(value, name: str = "steps") -> int:
     """A step count: an integer in `[1, MAX_STEPS]`, the range of the integrator's int32 step counter.
 

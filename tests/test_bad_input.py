@@ -265,6 +265,13 @@ def test_rollout_rejects_wrong_argument_types():
         jaxnav.rollout(make(), CTL, dataclasses.asdict(CFG))
 
 
+@pytest.mark.parametrize("controller", ["teacher", None, 3.0, {"eps_max": 1.0}])
+@pytest.mark.parametrize("entry", ["rollout", "evaluate"])
+def test_a_controller_that_is_not_one(entry, controller):
+    with pytest.raises(jaxnav.JaxnavError, match=r"controller: expected a controller"):
+        getattr(jaxnav, entry)(make(), controller, CFG)
+
+
 def test_evaluate_rejects_bad_chunk_size():
     with pytest.raises(jaxnav.JaxnavError, match=r"chunk_size: need (an integer )?>= 1"):
         jaxnav.evaluate(make(), CTL, CFG, chunk_size=0)
@@ -293,6 +300,30 @@ def test_infeasible_or_malformed_sampling_request(changes, pattern):
     c = dataclasses.replace(jaxnav.WorkspaceConfig(), **changes)
     with pytest.raises(jaxnav.JaxnavError, match=pattern):
         jaxnav.sample_workspaces(jax.random.key(0), 4, c)
+
+
+@pytest.mark.parametrize(
+    "args, pattern",
+    [
+        ((jax.random.key(0), jaxnav.WorkspaceConfig(), 4), r"config must be a WorkspaceConfig, got int"),
+        ((jax.random.key(0), 4, jaxnav.SimConfig()), r"config must be a WorkspaceConfig, got SimConfig"),
+        ((jax.random.key(0), 4, {"n_obstacles": (2, 2)}), r"config must be a WorkspaceConfig, got dict"),
+        ((True, 4), r"key: expected jax.random.key\(seed\) or an int seed, got bool"),
+        ((0.5, 4), r"key: expected jax.random.key\(seed\) or an int seed, got float"),
+        ((-1, 4), r"key: an int seed must lie in \[0, 2\^32\)"),
+        ((jax.random.split(jax.random.key(0), 2), 4), r"key: expected jax.random.key"),
+    ],
+)
+def test_sampling_arguments_of_the_wrong_kind(args, pattern):
+    with pytest.raises(jaxnav.JaxnavError, match=pattern):
+        jaxnav.sample_workspaces(*args)
+
+
+def test_an_int_seed_draws_what_its_key_draws():
+    a = jaxnav.sample_workspaces(7, 3)
+    b = jaxnav.sample_workspaces(jax.random.key(7), 3)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_sampling_needs_at_least_one_workspace():

@@ -137,7 +137,7 @@ def evaluate_arrays(
     options = check_options(options)
     if isinstance(cfg, SimConfig):
         cfg = cfg.replace(save_every=0)  # no trajectory is kept, so its spacing must not matter
-    check_inputs(ws, cfg, robot)
+    check_inputs(ws, cfg, robot, controller)
     chunk_size = CHUNK_SIZE if chunk_size is None else check_count(chunk_size, "chunk_size")
     b = ws.batch_size
     n_dev = len(batch_devices(options))

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav._checks import check_count
+from jaxnav._checks import as_key, check_count
 from jaxnav._errors import JaxnavError
 from jaxnav.sim import _workspace as _workspace
 from jaxnav.sim._config import SimConfig, horizon_steps
@@ -51,6 +51,10 @@ from jaxnav.sim._workspace import (
     _pick,
     sample_workspaces,
 )
+
+# The samplers draw and test in float32 whatever the default float, so a key gives the same
+# worlds with and without x64 (`sample_workspaces` does the same).
+F32 = jnp.float32
 
 SPLITS = {"train": 0x747261, "val": 0x76616C, "test": 0x74657374}
 """The constant each split folds into the key."""
@@ -109,8 +113,8 @@ def _endpoints(key, c, centers, radii, mask, start_x=None, target_x=None):
     k_s, k_t = jax.random.split(key)
 
     def draw(k, xr):
-        u = jax.random.uniform(k, (n, c.candidates, 2))
-        x0, x1 = (jnp.full((n,), lo), jnp.full((n,), w - lo)) if xr is None else xr
+        u = jax.random.uniform(k, (n, c.candidates, 2), F32)
+        x0, x1 = (jnp.full((n,), lo, F32), jnp.full((n,), w - lo, F32)) if xr is None else xr
         x = x0[:, None] + u[..., 0] * (x1 - x0)[:, None]
         y = lo + u[..., 1] * (h - 2 * lo)
         return jnp.stack([x, y], axis=-1)  # [n, C, 2]
@@ -235,13 +239,13 @@ class ClusterConfig:
 def _cluster_round(key, n: int, c: ClusterConfig):
     k_c, k_o, k_a, k_r, k_e = jax.random.split(key, 5)
     m, nc = c.disks_per_cluster, c.n_clusters
-    wh = jnp.asarray(c.size)
-    cc = c.centre_margin + jax.random.uniform(k_c, (n, nc, 2)) * (wh - 2 * c.centre_margin)
-    rho = c.spread * jnp.sqrt(jax.random.uniform(k_o, (n, nc, m)))
-    ang = 2 * jnp.pi * jax.random.uniform(k_a, (n, nc, m))
+    wh = jnp.asarray(c.size, F32)
+    cc = c.centre_margin + jax.random.uniform(k_c, (n, nc, 2), F32) * (wh - 2 * c.centre_margin)
+    rho = c.spread * jnp.sqrt(jax.random.uniform(k_o, (n, nc, m), F32))
+    ang = 2 * jnp.pi * jax.random.uniform(k_a, (n, nc, m), F32)
     centers = cc[:, :, None] + rho[..., None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], axis=-1)
     centers = centers.reshape(n, nc * m, 2)
-    radii = jax.random.uniform(k_r, (n, nc * m), minval=c.radius_range[0], maxval=c.radius_range[1])
+    radii = jax.random.uniform(k_r, (n, nc * m), F32, minval=c.radius_range[0], maxval=c.radius_range[1])
     mask = jnp.ones((n, nc * m), bool)
     start, target, ok = _endpoints(k_e, c, centers, radii, mask)
     return (start, target, centers, radii, mask), ok
@@ -325,13 +329,15 @@ def _gap_row_round(key, n: int, c: GapRowConfig):
     kk = c.slots
     w, h = c.size
     diameter = 2 * c.robot_radius
-    x_row = jax.random.uniform(k_x, (n,), minval=c.row_x[0], maxval=c.row_x[1])
-    r = jax.random.uniform(k_r, (n, kk), minval=c.radius_range[0], maxval=c.radius_range[1])
-    g = diameter * jax.random.uniform(k_g, (n, kk), minval=c.gap_range[0], maxval=c.gap_range[1])
-    y0 = jax.random.uniform(k_y, (n,)) * r[:, 0]
+    x_row = jax.random.uniform(k_x, (n,), F32, minval=c.row_x[0], maxval=c.row_x[1])
+    r = jax.random.uniform(k_r, (n, kk), F32, minval=c.radius_range[0], maxval=c.radius_range[1])
+    g = diameter * jax.random.uniform(k_g, (n, kk), F32, minval=c.gap_range[0], maxval=c.gap_range[1])
+    y0 = jax.random.uniform(k_y, (n,), F32) * r[:, 0]
     # Bottom of disk i: y0 - r0 + sum_{j < i} (2 r_j + g_j).
     pitch = 2 * r + g
-    bottom = (y0 - r[:, 0])[:, None] + jnp.concatenate([jnp.zeros((n, 1)), jnp.cumsum(pitch[:, :-1], axis=1)], axis=1)
+    bottom = (y0 - r[:, 0])[:, None] + jnp.concatenate(
+        [jnp.zeros((n, 1), F32), jnp.cumsum(pitch[:, :-1], axis=1)], axis=1
+    )
     mask = bottom < h
     last = jnp.sum(mask, axis=1) - 1
     is_last = jnp.arange(kk)[None, :] == last[:, None]
@@ -342,9 +348,15 @@ def _gap_row_round(key, n: int, c: GapRowConfig):
     radii = jnp.where(mask, r, PAD_RADIUS)
     lo = max(c.margin, c.robot_radius, c.target_radius)
     start, target, ok = _endpoints(
-        k_e, c, centers, radii, mask, start_x=(jnp.full((n,), lo), x_row), target_x=(x_row, jnp.full((n,), w - lo))
+        k_e,
+        c,
+        centers,
+        radii,
+        mask,
+        start_x=(jnp.full((n,), lo, F32), x_row),
+        target_x=(x_row, jnp.full((n,), w - lo, F32)),
     )
-    flip = jax.random.bernoulli(k_f, 0.5, (n,))
+    flip = jax.random.bernoulli(k_f, F32(0.5), (n,))
 
     def mirror(p):
         return jnp.where(flip.reshape((-1,) + (1,) * (p.ndim - 1)), p.at[..., 0].set(w - p[..., 0]), p)
@@ -496,8 +508,7 @@ def split_key(suite: str | Suite, key, split: str = "test") -> jax.Array:
     s = get_suite(suite)
     if split not in SPLITS:
         raise JaxnavError(f"split: need one of {', '.join(SPLITS)}, got {split!r}")
-    if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
-        key = jax.random.key(int(key))
+    key = as_key(key)
     key = jax.random.fold_in(key, zlib.crc32(s.name.encode()) & 0x7FFFFFFF)
     return jax.random.fold_in(key, SPLITS[split])
 

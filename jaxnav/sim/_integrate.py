@@ -801,12 +801,24 @@ def final_episode(
     return run(ws1, controller, cfg, robot)
 
 
-def check_inputs(ws: Workspace, cfg: SimConfig, robot=None) -> None:
-    """Host-side validation shared by `rollout` and `evaluate`; a no-op under tracing."""
+_NO_CONTROLLER = object()
+
+
+def check_inputs(ws: Workspace, cfg: SimConfig, robot=None, controller=_NO_CONTROLLER) -> None:
+    """Host-side validation shared by `rollout` and `evaluate`; a no-op under tracing.
+
+    `controller`, where given, must be callable (`eps = controller(obs)`); its own
+    parameters are checked where it is built.
+    """
     if not isinstance(ws, Workspace):
         raise JaxnavError(f"ws: expected a jaxnav.Workspace, got {type(ws).__name__}")
     if not isinstance(cfg, SimConfig):
         raise JaxnavError(f"cfg: expected a jaxnav.SimConfig, got {type(cfg).__name__}")
+    if controller is not _NO_CONTROLLER and not callable(controller):
+        raise JaxnavError(
+            "controller: expected a controller (TeacherController(), APFController(), MLPController(...) "
+            f"or any callable obs -> eps), got {type(controller).__name__}"
+        )
     robot = check_robot(robot)
     check_dtype(ws.start.dtype, "ws.start")
     cfg.validate()
@@ -873,7 +885,7 @@ def rollout(
     """
     robot = check_robot(robot)
     options = check_options(options)
-    check_inputs(ws, cfg, robot)
+    check_inputs(ws, cfg, robot, controller)
     if not is_traced((ws, cfg)):
         check_memory(
             trajectory_bytes(ws.batch_size, cfg, robot.has_joints, jnp.dtype(ws.start.dtype).itemsize),

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav._checks import check_count, check_dtype, robot_keyword
+from jaxnav._checks import as_key, check_count, check_dtype, robot_keyword
 from jaxnav._errors import JaxnavError
 
 # Where masked obstacle slots live: far outside any workspace, radius 1.
@@ -327,18 +327,21 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None 
     kmin, kmax = c.n_obstacles
     kk = max(kmax, 1)
     w, h = c.size
-    wh = jnp.array([w, h])
+    # Drawn and tested in float32 and int32 whatever the default types, so the same key gives the
+    # same workspaces with and without x64.
+    f32 = jnp.float32
+    wh = jnp.array([w, h], f32)
     cand = c.candidates
     k_num, k_obs, k_start, k_target = jax.random.split(key, 4)
-    num = jax.random.randint(k_num, (n,), kmin, kmax + 1)
+    num = jax.random.randint(k_num, (n,), kmin, kmax + 1, dtype=jnp.int32)
     mask = jnp.arange(kk)[None, :] < num[:, None]  # [n, K]
 
     def place(carry, inp):
         centers, radii = carry  # [n, K, 2], [n, K]
         slot, key = inp
         kc, kr = jax.random.split(key)
-        cc = jax.random.uniform(kc, (n, cand, 2)) * wh  # [n, C, 2]
-        rc = jax.random.uniform(kr, (n, cand), minval=c.radius_range[0], maxval=c.radius_range[1])
+        cc = jax.random.uniform(kc, (n, cand, 2), f32) * wh  # [n, C, 2]
+        rc = jax.random.uniform(kr, (n, cand), f32, minval=c.radius_range[0], maxval=c.radius_range[1])
         if c.non_overlapping:
             gap = jnp.linalg.norm(cc[:, :, None] - centers[:, None], axis=-1) - rc[:, :, None] - radii[:, None]
             placed = (jnp.arange(kk) < slot)[None, None, :] & mask[:, None, :]
@@ -346,14 +349,14 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None 
         else:
             ok = jnp.ones((n, cand), bool)
         if arm is not None:
-            off_base = jnp.linalg.norm(cc - jnp.array(arm[2:]), axis=-1) - rc - arm[0] >= c.obstacle_gap
+            off_base = jnp.linalg.norm(cc - jnp.array(arm[2:], f32), axis=-1) - rc - arm[0] >= c.obstacle_gap
             ok = ok & off_base
         idx, found = _first_true(ok)
         centers = centers.at[:, slot].set(_pick(cc, idx))
         radii = radii.at[:, slot].set(_pick(rc, idx))
         return (centers, radii), found | ~mask[:, slot]
 
-    init = (jnp.full((n, kk, 2), PAD_CENTER), jnp.full((n, kk), PAD_RADIUS))
+    init = (jnp.full((n, kk, 2), PAD_CENTER, f32), jnp.full((n, kk), PAD_RADIUS, f32))
     if kmax == 0:  # nothing to place (and XLA would spend seconds constant-folding the empty search)
         (centers, radii), slot_ok = init, jnp.ones((kk, n), bool)
     else:
@@ -373,13 +376,13 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None 
         if arm is None:
             return jnp.ones(p.shape[:2], bool)
         r1, r_max = arm[0], arm[1]
-        rho = jnp.linalg.norm(p - jnp.array(arm[2:]), axis=-1)
+        rho = jnp.linalg.norm(p - jnp.array(arm[2:], f32), axis=-1)
         return (rho - r1 - c.robot_radius - extra >= c.clearance) & (rho <= r1 + r_max - c.margin)
 
-    ps = lo + jax.random.uniform(k_start, (n, cand, 2)) * span
+    ps = lo + jax.random.uniform(k_start, (n, cand, 2), f32) * span
     i_s, ok_s = _first_true(clear_of_obstacles(ps, 0.0) & reachable(ps, 0.0))
     start = _pick(ps, i_s)
-    pt = lo + jax.random.uniform(k_target, (n, cand, 2)) * span
+    pt = lo + jax.random.uniform(k_target, (n, cand, 2), f32) * span
     far = jnp.linalg.norm(pt - start[:, None], axis=-1) >= max(c.min_start_target, c.target_radius * 1.0001)
     ok_pt = clear_of_obstacles(pt, c.target_radius) & far & reachable(pt, c.target_radius)
     if c.target_max_clearance is not None:
@@ -426,7 +429,7 @@ def sample_workspaces(
     `n` workspaces of a larger draw with the same key are the same.
 
     Args:
-        key: a `jax.random.key`.
+        key: a `jax.random.key` (or an int seed).
         n: number of workspaces, >= 1.
         config: a `WorkspaceConfig`; default 8 obstacles in 30 x 25.
         robot: a `jaxnav.Robot` (None: the point mass). Where its `reach()` is an
@@ -437,15 +440,20 @@ def sample_workspaces(
         arm: deprecated name of `robot` (a `DeprecationWarning`).
 
     Returns:
-        A `Workspace` with `B = n` and `K = max(config.n_obstacles[1], 1)`.
+        A `Workspace` with `B = n` and `K = max(config.n_obstacles[1], 1)`, in the
+        default float. The draw itself is made in float32, so a key gives the same
+        workspaces with and without x64 (under x64, their float64 copies).
 
     Raises:
         JaxnavError: if the request is malformed or some workspaces still could not
             be drawn after `max_rounds` rounds (too dense a request).
     """
-    c = config or WorkspaceConfig()
-    c.check()
+    c = WorkspaceConfig() if config is None else config
+    if not isinstance(c, WorkspaceConfig):
+        raise JaxnavError(f"sample_workspaces: config must be a WorkspaceConfig, got {type(c).__name__}")
+    key = as_key(key)
     n = check_count(n, "n")
+    c.check()
     robot = robot_keyword(robot, arm, "sample_workspaces")
     reach = None if robot is None else robot.reach()
     arm_t = None if reach is None else (reach.r1, reach.r_max, reach.base[0], reach.base[1])
