@@ -267,3 +267,69 @@ def test_bad_worlds_are_refused():
         NavEnv(POINT_WS, CFG.replace(dt=-0.1))
     with pytest.raises(jaxnav.JaxnavError):
         NavEnv(POINT_WS, CFG, robot=jaxnav.RPArm(r1=3.0, r_max=2.0, base=(15.0, 2.0)))  # out of the arm's reach
+
+
+def test_auto_reset_state_is_a_fresh_reset_with_the_same_key():
+    # The environments whose world has a disk straight ahead collide together (a zero
+    # turn), more of them than one chunk of the batched reset (8 of 24); the others, in
+    # an open world far from the target, go on with their own episode.
+    blocked = world((3.0, 5.0), (15.0, 5.0), [((5.5, 5.0), 1.5)])
+    free = world((3.0, 5.0), (23.0, 20.0), [((20.0, 5.0), 1.0)])
+    env = NavEnv(jaxnav.Workspace(*(jnp.concatenate(c) for c in zip(blocked, free))), CFG)
+    p = env.default_params
+    n = 24
+    _, s = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(3), n), p)
+    in_blocked = np.asarray(s.world) == 0
+    assert 8 < in_blocked.sum() < n, in_blocked
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, None, None)))
+    fresh = jax.jit(jax.vmap(lambda k: env.reset(jax.random.split(k)[1], p)))  # gymnax's reset key
+    for i in range(10):
+        keys = jax.random.split(jax.random.key(100 + i), n)
+        obs, s1, _, term, trunc, _ = step(keys, s, jnp.zeros((1,)), p)
+        done = np.asarray(term | trunc)
+        if done.any():
+            break
+        s = s1
+    np.testing.assert_array_equal(done, in_blocked)
+    obs_f, s_f = fresh(keys)
+    for x, y in zip(jax.tree.leaves((obs, s1)), jax.tree.leaves((obs_f, s_f))):
+        np.testing.assert_array_equal(np.asarray(x)[done], np.asarray(y)[done])
+    assert np.all(np.asarray(s1.time)[done] == 0)
+    np.testing.assert_array_equal(np.asarray(s1.time)[~done], np.asarray(s.time)[~done] + 1)
+
+
+def _gymnax_step(env):
+    """gymnax's own `Environment.step` (a reset for every environment) on `env`."""
+    from gymnax.environments.environment import Environment
+
+    return lambda k, s, a, p: Environment.step(env, k, s, a, p)
+
+
+def test_auto_reset_step_is_gymnax_step_bit_for_bit():
+    env = NavEnv(jaxnav.Workspace(*(jnp.concatenate(c) for c in zip(POINT_WS, SIDE_WS))), CFG)
+    p = env.default_params.replace(max_steps_in_episode=3)  # truncations every third step
+    n = 10
+    _, s0 = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(1), n), p)
+    actions = jnp.linspace(-1.5, 1.5, n)[:, None]
+
+    def run(step):
+        def body(s, k):
+            out = jax.vmap(step, in_axes=(0, 0, 0, None))(jax.random.split(k, n), s, actions, p)
+            return out[1], (out[0], out[2], out[3], out[4], out[5]["final_observation"])
+
+        return jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(2), 8)))(s0)
+
+    ours, ref = run(env.step), run(_gymnax_step(env))
+    assert int(np.sum(np.asarray(ours[1][3]))) == 2 * n  # every environment truncated twice
+    for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(ref)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+    # Under a second vmap (seeds), with the step limit reached by one seed only.
+    def two(step):
+        return jax.jit(jax.vmap(jax.vmap(step, in_axes=(0, 0, 0, None)), in_axes=(0, 0, None, None)))
+
+    s2 = jax.tree.map(lambda x, y: jnp.stack([x, y]), ours[0], s0)
+    k2 = jax.random.split(jax.random.key(4), (2, n))
+    out, out_ref = two(env.step)(k2, s2, actions, p), two(_gymnax_step(env))(k2, s2, actions, p)
+    for x, y in zip(jax.tree.leaves(out), jax.tree.leaves(out_ref)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

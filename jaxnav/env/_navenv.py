@@ -30,8 +30,12 @@ Reward of a step (all weights are `EnvParams` leaves):
 `terminated` is true on the step that ends the episode with one of those statuses;
 `truncated` once `time` reaches the episode's limit: `horizon_factor` times its
 obstacle-free time `t*` (`jaxnav.sim.obstacle_free_time`) in steps, and at most
-`max_steps_in_episode`. gymnax's `step` then resets (`info["final_observation"]`
-holds the last observation of the finished episode).
+`max_steps_in_episode`. `step` then resets as gymnax's does (`info["final_observation"]`
+holds the last observation of the finished episode): the fresh episode is
+`reset_env(split(key)[1], params)`, gymnax's reset key. Under `vmap` only the
+environments whose episode ended compute it (gathered in chunks, scattered back), so
+the auto-reset step costs about what `step_env` does instead of a reset per
+environment and step.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
+from jax.custom_batching import custom_vmap
 
 from jaxnav._checks import HALF_PI
 from jaxnav._errors import JaxnavError
@@ -181,6 +186,11 @@ def suite_pool(suites, key, per_suite: int, *, split: str = "train") -> Workspac
         key = jax.random.key(int(key))
     order = jax.random.permutation(jax.random.fold_in(key, len(suites)), pool.batch_size)
     return Workspace(*(a[order] for a in pool))
+
+
+def _reset_chunk(n: int) -> int:
+    """Environments reset together by one pass of the batched auto-reset: `n / 64`, 8 to `n`."""
+    return min(n, max(8, n // 64))
 
 
 class NavEnv(environment.Environment[EnvState, EnvParams]):
@@ -346,6 +356,102 @@ class NavEnv(environment.Environment[EnvState, EnvParams]):
 
     def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
         return state.sim.status != Status.TIMEOUT
+
+    @partial(jax.jit, static_argnames=("self",))
+    def step(self, key: jax.Array, state: EnvState, action, params: EnvParams | None = None):
+        """One step, and a fresh episode where this one ended (gymnax's auto-reset).
+
+        The same outputs as gymnax's `Environment.step`, bit for bit: the step is
+        `step_env(split(key)[0], ...)`, and where the episode terminated or was truncated
+        the observation and state are those of `reset_env(split(key)[1], params)`. Under
+        `vmap` the reset is computed only for the environments that need it, by a
+        `while_loop`: the vmapped step is forward- but not reverse-differentiable (for
+        gradients through transitions use `step_env`, or `jaxnav.rollout`).
+
+        Args:
+            key: a PRNG key.
+            state: the `EnvState` before the step.
+            action: `[1]` (or `[]`) turn angle, radians.
+            params: `EnvParams` (default `default_params`).
+
+        Returns:
+            `(obs, state, reward, terminated, truncated, info)`: `obs` `[F]`, `reward` `[]`
+            float, `terminated` and `truncated` `[]` bool; `info` holds `status`,
+            `distance`, `terminated`, `truncated` and `final_observation` (`[F]`, the last
+            observation of the step's own episode).
+        """
+        if params is None:
+            params = self.default_params
+        key_step, _ = jax.random.split(key)
+        obs_st, state_st, reward, terminated, info = self.step_env(key_step, state, action, params)
+        truncated = self.is_truncated(state_st, params)
+        done = jnp.logical_or(terminated, truncated)
+        obs, state = self._reset_where(done, key, params, (obs_st, state_st))
+        info = {**info, "terminated": terminated, "truncated": truncated, "final_observation": obs_st}
+        return obs, state, reward, terminated, truncated, info
+
+    def _reset_where(self, done, key, params: EnvParams, stepped):
+        """`stepped`, or where `done` the fresh episode `reset_env(split(key)[1], params)`.
+
+        Unbatched, a select between the two. Batched over `B` environments (a
+        `custom_vmap` rule), the ended environments are reset in chunks of
+        `_reset_chunk(B)` (their indices found by `lax.top_k`), each chunk scattered into
+        the stepped batch: one chunk at every step, then a `while_loop` over chunks while
+        ended environments are left.
+
+        Args:
+            done: `[]` bool, whether the episode ended at this step.
+            key: the step's PRNG key (the reset uses its second split, as gymnax's `step`).
+            params: `EnvParams`.
+            stepped: `(obs, state)` after the step.
+
+        Returns:
+            `(obs, state)`.
+        """
+
+        def fresh(key, params):
+            return self.reset_env(jax.random.split(key)[1], params)
+
+        @custom_vmap
+        def reset_where(done, key, params, stepped):
+            return jax.tree.map(lambda x, y: jax.lax.select(done, x, y), fresh(key, params), stepped)
+
+        @reset_where.def_vmap
+        def reset_where_batched(axis_size, in_batched, done, key, params, stepped):
+            n = axis_size
+            done_b, key_b, params_b, stepped_b = in_batched
+            done = done if done_b else jnp.broadcast_to(done, (n,))
+            key = key if key_b else jnp.broadcast_to(key, (n,) + key.shape)
+            out = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (n,) + x.shape), stepped, stepped_b)
+            chunk = _reset_chunk(n)
+            p_axes = jax.tree.map(lambda b: 0 if b else None, params_b)
+
+            def take(left):
+                # The first `chunk` environments still to reset (top_k puts the lower index
+                # first among equals); n, dropped by the scatter, where fewer are left.
+                flag, rows = jax.lax.top_k(left, chunk)
+                rows = jnp.where(flag > 0, rows, n)
+                return rows, left.at[rows].set(0.0, mode="drop")
+
+            def reset_rows(out, rows):
+                safe = jnp.minimum(rows, n - 1)
+                p_rows = jax.tree.map(lambda x, b: x[safe] if b else x, params, params_b)
+                new = jax.vmap(fresh, in_axes=(0, p_axes))(key[safe], p_rows)
+                return jax.tree.map(lambda o, v: o.at[rows].set(v, mode="drop"), out, new)
+
+            # One chunk always (it covers nearly every step), then more while any are left.
+            rows, left = take(done.astype(jnp.float32))
+            out = reset_rows(out, rows)
+
+            def more(c):
+                left, out = c
+                rows, left = take(left)
+                return left, reset_rows(out, rows)
+
+            _, out = jax.lax.while_loop(lambda c: jnp.any(c[0] > 0), more, (left, out))
+            return out, jax.tree.map(lambda _: True, out)
+
+        return reset_where(done, key, params, stepped)
 
     # ----------------------------------------------------------------- helpers
 
