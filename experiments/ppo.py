@@ -4,7 +4,11 @@ PureJaxRL-style PPO in JAX and optax: the environment steps, the policy, GAE and
 clipped-surrogate updates of `--updates-per-call` updates are one jitted function,
 vmapped over `--seeds` seeds (each seed its own `--envs` environments); the script
 calls it until `--updates` updates are done or `--budget-min` minutes have passed,
-printing a progress line after each call.
+printing a progress line after each call. `--stop-after N` stops after `N` updates
+while the learning rate still decays over `--updates`: the committed run (stopped by
+its 20-minute budget at 960 updates) is retrained exactly, on any machine, by
+`--stop-after 960 --budget-min 0`. The JSON records the updates done and what stopped
+them (`stopped_by`: `updates`, `stop_after` or `budget`).
 
 - Environment: `NavEnv` with walls seen, the aware encoding `(R, sin delta, cos delta,
   d)`, target radius `--target-radius`, over `--pool-per-suite` *train*-split worlds of
@@ -266,7 +270,16 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=128, help="steps per environment and update")
     p.add_argument("--updates", type=int, default=2000, help="most updates (the learning-rate schedule's length)")
     p.add_argument("--updates-per-call", type=int, default=10)
-    p.add_argument("--budget-min", type=float, default=20.0, help="stop training after this many minutes")
+    p.add_argument(
+        "--budget-min", type=float, default=20.0, help="stop training after this many minutes (0: no time budget)"
+    )
+    p.add_argument(
+        "--stop-after",
+        type=int,
+        default=0,
+        help="stop after this many updates (a multiple of --updates-per-call; 0: run all --updates), "
+        "keeping the learning-rate schedule of --updates",
+    )
     p.add_argument("--epochs", type=int, default=4)
     p.add_argument("--minibatches", type=int, default=8)
     p.add_argument("--lr", type=float, default=3e-4)
@@ -292,6 +305,8 @@ def main(argv=None) -> int:
     if a.quick:
         a.seeds, a.envs, a.steps, a.updates, a.updates_per_call = 2, 16, 16, 4, 2
         a.epochs, a.minibatches, a.pool_per_suite, a.eval_n = 2, 2, 8, 64
+    if a.budget_min < 0 or a.stop_after < 0 or a.stop_after % a.updates_per_call:
+        p.error("--budget-min and --stop-after must be >= 0, --stop-after a multiple of --updates-per-call")
     suites = [s.strip() for s in a.suites.split(",") if s.strip()]
     out = a.out
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -303,13 +318,15 @@ def main(argv=None) -> int:
     log(f"{env.name}: {env.n_worlds:,} train-split worlds of {len(suites)} suites, {pool.max_obstacles} slots")
     wrapped = LogWrapper(env)
     params = env.default_params
-    rows, t_train, env_steps, n_updates = [], 0.0, 0, 0
+    rows, t_train, env_steps, n_updates, stopped_by = [], 0.0, 0, 0, None
     if a.policy is None:
         ini, seg = make_segment(wrapped, a)
         runner = ini(jax.random.split(jax.random.fold_in(key, 10), a.seeds), params)
         per_call = a.seeds * a.envs * a.steps * a.updates_per_call
         t0 = time.perf_counter()
-        while n_updates < a.updates:
+        last_update = min(a.updates, a.stop_after) if a.stop_after else a.updates
+        stopped_by = "updates" if last_update == a.updates else "stop_after"
+        while n_updates < last_update:
             runner, m = seg(runner, params)
             m = jax.device_get(m)
             n_updates += a.updates_per_call
@@ -330,8 +347,9 @@ def main(argv=None) -> int:
                     for r in last
                 )
             )
-            if wall > 60 * a.budget_min:
+            if a.budget_min and wall > 60 * a.budget_min and n_updates < last_update:
                 log(f"time budget of {a.budget_min:g} min reached")
+                stopped_by = "budget"
                 break
         t_train = time.perf_counter() - t0
         pis = runner[0]
@@ -385,6 +403,7 @@ def main(argv=None) -> int:
             "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()},
             "env": dict(name=env.name, worlds=env.n_worlds, obstacle_slots=int(pool.max_obstacles), walls=True),
             "updates": n_updates,
+            "stopped_by": stopped_by,
             "best_seed": best,
             "compute": compute,
             "seconds": dict(train=round(t_train, 1), evaluation=round(t_eval, 1)),
