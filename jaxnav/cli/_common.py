@@ -1,5 +1,5 @@
 """What the command handlers share: controllers and robots by name, sampling, the horizon,
-the checks that refuse a command before any work, and the records' version block.
+the checks that refuse a command before any work, and the output folders held for a command.
 
 Every function takes values, not parsed `args`, so that a handler reads its options
 once and passes on what each step needs.
@@ -7,19 +7,20 @@ once and passes on what each step needs.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import math
-import platform
 import sys
 from pathlib import Path
 
 import jax
 import numpy as np
 
-import jaxnav
 from jaxnav._checks import check_memory
 from jaxnav._errors import JaxnavError
 from jaxnav.cli._options import CONTROLLERS, ROBOTS
+from jaxnav.runs import _io as io
 from jaxnav.sim._config import SimConfig, check_horizon, horizon_steps, obstacle_free_time, trajectory_bytes
 from jaxnav.sim._controllers import APFController, TeacherController, strong_leaves
 from jaxnav.sim._robots import PointMass, RPArm
@@ -211,20 +212,31 @@ def scalar_fields(obj) -> dict:
     return out
 
 
-def versions() -> dict:
-    """What a result depends on besides its inputs: versions, backend, devices, float type."""
-    return dict(
-        jaxnav=jaxnav.__version__,
-        jax=jax.__version__,
-        numpy=np.__version__,
-        python=platform.python_version(),
-        backend=jax.default_backend(),
-        devices=jax.local_device_count(),
-        processes=jax.process_count(),
-        # Under JAX_ENABLE_X64 the same seed draws other workspaces in float64.
-        x64=bool(jax.config.jax_enable_x64),
-        dtype=str(jax.numpy.zeros(()).dtype),
-    )
+def holds_outputs(run):
+    """Decorates a command handler: `args.outputs` is an `ExitStack` that lives as long as the command.
+
+    The output locks the handler takes (`open_results`, `open_result_file`) are
+    released when the handler returns or fails, also when it is called directly.
+    """
+
+    @functools.wraps(run)
+    def handler(args):
+        with contextlib.ExitStack() as stack:
+            args.outputs = stack
+            return run(args)
+
+    return handler
+
+
+def open_results(args, path, flag: str = "--out") -> io.ResultsDir:
+    """`io.ResultsDir(path)`, held until the command ends: probes the folder, takes its lock, cleans up."""
+    quiet = bool(getattr(args, "quiet", False))
+    return args.outputs.enter_context(io.ResultsDir(path, flag=flag, log=lambda line: info(quiet, line)))
+
+
+def open_result_file(args, path, flag: str = "--out") -> io.ResultFile:
+    """`io.ResultFile(path)`, held until the command ends: probes the file's folder, takes its lock, cleans up."""
+    return args.outputs.enter_context(io.ResultFile(path, flag=flag))
 
 
 def make_out_dir(path: Path) -> Path:

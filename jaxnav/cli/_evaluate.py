@@ -23,13 +23,14 @@ from jaxnav.cli._common import (
     check_params,
     check_sampling_memory,
     choose_steps,
+    holds_outputs,
     info,
     make_controller,
     make_out_dir,
     make_robot,
+    open_results,
     sample,
     scalar_fields,
-    versions,
     with_arm_hint,
 )
 from jaxnav.runs import _io as io
@@ -44,7 +45,8 @@ def add_parser(subparsers) -> None:
         help="Monte Carlo evaluation on sampled workspaces",
         description="Samples N workspaces from jax.random.key(S), runs every episode to its end and writes\n"
         "DIR/summary.json (summary fields, settings, versions) and DIR/episodes.npz (per-episode\n"
-        "arrays and the workspaces), both atomically, then prints a table.\n\n"
+        "arrays and the workspaces), published as one unit with DIR/run.json (their SHA-256 and the\n"
+        "run id), then prints a table. A second run into DIR while one runs is refused.\n\n"
         "Scale-out:\n"
         "  --resume       keep every finished chunk in DIR/run; a rerun with the same arguments\n"
         "                 (after a crash, say) skips the finished chunks and gives the same files.\n"
@@ -122,6 +124,7 @@ def check_scale_out(
         raise JaxnavError(f"--n: {n} episodes do not split evenly over {num_processes} processes")
 
 
+@holds_outputs
 def run(args) -> int:
     """The `evaluate` handler."""
     check_scale_out(
@@ -146,15 +149,15 @@ def run(args) -> int:
     if args.distributed:  # before any other JAX call (loading --params included)
         from jaxnav.runs import _distributed as distributed
 
-        if args.process_id in (None, 0):  # process 0 writes the files (None: the launcher decides)
-            io.probe_output(out_dir)
+        # process 0 writes the files (None: the launcher decides)
+        results = open_results(args, out_dir) if args.process_id in (None, 0) else None
         distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     controller = make_controller(args.controller, eps_max=args.eps_max, params=args.params)
     robot = make_robot(args.robot, r1=args.r1, r_max=args.r_max, base=args.base)
     report = _Report.of(args)
     if args.distributed:
-        return _run_distributed(args, report, controller, robot, cfg, wcfg)
-    io.probe_output(out_dir)
+        return _run_distributed(args, report, controller, robot, cfg, wcfg, results)
+    results = open_results(args, out_dir)
     ws = sample(args.n, robot, wcfg, seed=args.seed, shares=args.shares)
     cfg = choose_steps(ws, cfg, steps=args.steps, horizon_factor=args.horizon_factor, quiet=args.quiet)
     t0 = time.perf_counter()
@@ -172,11 +175,11 @@ def run(args) -> int:
         summary = evaluate(ws, controller, cfg, robot, chunk_size=args.chunk_size, progress=progress)
     elapsed = time.perf_counter() - t0
     how = f", {args.shares} shares" if args.shares > 1 else ""
-    report.write(summary, ws, cfg, wcfg, controller, robot, elapsed, how, shares=args.shares)
+    report.write(results, summary, ws, cfg, wcfg, controller, robot, elapsed, how, shares=args.shares)
     return 0
 
 
-def _run_distributed(args, report, controller, robot, cfg: SimConfig, wcfg: WorkspaceConfig) -> int:
+def _run_distributed(args, report, controller, robot, cfg: SimConfig, wcfg: WorkspaceConfig, results) -> int:
     """One process of `evaluate --distributed`: its share, the gathered summary, files from process 0."""
     from jaxnav.runs import _distributed as distributed
     from jaxnav.runs._evaluate import Progress
@@ -201,6 +204,7 @@ def _run_distributed(args, report, controller, robot, cfg: SimConfig, wcfg: Work
     how = f", {count} processes"
     if pid == 0:
         report.write(
+            results,
             summary,
             ws,
             cfg,
@@ -248,8 +252,8 @@ class _Report:
         who = self.controller if self.robot == "point" else f"{self.controller} ({self.robot})"
         return f"{who} on {self.n:,} workspaces, seed {self.seed}, {cfg.steps:,} steps{how}"
 
-    def write(self, summary, ws, cfg, wcfg, controller, robot, elapsed, how="", *, shares=1, distributed=None):
-        """Writes DIR/episodes.npz and DIR/summary.json and prints the table."""
+    def write(self, results, summary, ws, cfg, wcfg, controller, robot, elapsed, how="", *, shares=1, distributed=None):
+        """Publishes DIR/episodes.npz and DIR/summary.json as one unit (`results`) and prints the table."""
         settings = dict(
             command="evaluate",
             argv=self.argv,
@@ -271,10 +275,10 @@ class _Report:
             distributed=distributed,
             elapsed_s=round(elapsed, 3),
         )
-        record = dict(summary.to_dict(), settings=settings, versions=versions())
+        record = dict(summary.to_dict(), settings=settings, versions=io.run_info(results.run_id))
         extra = {f"workspace_{k}": np.asarray(v) for k, v in ws._asdict().items()}
-        make_out_dir(self.out)
-        io.save_episodes(self.out / "episodes.npz", summary.episodes, extra=extra)
-        io.write_json(self.out / "summary.json", record)
+        io.save_episodes(results.stage / "episodes.npz", summary.episodes, extra=extra)
+        io.write_json(results.stage / "summary.json", record)
+        results.publish()
         print(summary.table(self.title(cfg, how)))
         info(self.quiet, f"wrote {self.out / 'summary.json'} and {self.out / 'episodes.npz'} ({elapsed:.1f} s)")

@@ -14,14 +14,14 @@ from jaxnav.cli._common import (
     EPISODE_BYTES,
     check_horizon_bound,
     check_sampling_memory,
+    holds_outputs,
     horizon_message,
     info,
-    make_out_dir,
     make_robot,
     num,
+    open_results,
     pct,
     scalar_fields,
-    versions,
     with_arm_hint,
 )
 from jaxnav.learn._finetune import TUNE_CHOICES, FinetuneConfig
@@ -187,6 +187,7 @@ def side_by_side(before: dict, after: dict, title: str = "") -> str:
     return "\n".join(lines)
 
 
+@holds_outputs
 def run(args) -> int:
     """The `finetune` handler."""
     from jaxnav.learn._finetune import finetune, prepare_finetune, tune_mask
@@ -216,7 +217,7 @@ def run(args) -> int:
     n = args.eval_n + args.val_n + args.pool_n + fc.batch
     check_sampling_memory(n, wcfg.n_obstacles[1], "--eval-n, --val-n, --pool-n and --batch", 2 * EPISODE_BYTES)
     ctl, meta = load_mlp(args.params)
-    io.probe_output(out_dir)
+    results = open_results(args, out_dir)
     ctl = strong_leaves(ctl)  # so that training and both evaluations compile once each
     try:
         setup = prepare_finetune(
@@ -288,7 +289,7 @@ def run(args) -> int:
         train_s=round(train_s, 3),
         eps_max=dict(before=float(ctl.eps_max), after=float(tuned.eps_max)),
     )
-    make_out_dir(out_dir)
+    stage = results.stage
     info_record = dict(
         finetuned_from=str(args.params),
         source_info=meta.get("info", {}),
@@ -298,19 +299,22 @@ def run(args) -> int:
         before=before.to_dict(),
         after=after.to_dict(),
     )
-    save_mlp(out_dir / "finetuned.npz", tuned, info=info_record)
+    save_mlp(stage / "finetuned.npz", tuned, info=info_record)
     its = list(range(1, len(history["loss"]) + 1))
-    io.write_json(out_dir / "history.json", dict(iteration=its, **history))
+    io.write_json(stage / "history.json", dict(iteration=its, **history))
     io.write_csv(
-        out_dir / "history.csv",
+        stage / "history.csv",
         [
             dict(iteration=i, loss=l, grad_norm=g, seconds=t)
             for i, l, g, t in zip(its, history["loss"], history["grad_norm"], history["seconds"])
         ],
     )
-    plot_finetune_history(history, out_dir / "learning_curve.png", title=f"fine-tuning {args.params.name}")
-    record = dict(before=before.to_dict(), after=after.to_dict(), settings=settings, versions=versions())
-    io.write_json(out_dir / "finetune.json", record)
+    plot_finetune_history(history, stage / "learning_curve.png", title=f"fine-tuning {args.params.name}")
+    record = dict(
+        before=before.to_dict(), after=after.to_dict(), settings=settings, versions=io.run_info(results.run_id)
+    )
+    io.write_json(stage / "finetune.json", record)
+    results.publish()
     title = (
         f"{args.params.name} before and after {fc.iterations} iterations, on {args.eval_n:,} held-out "
         f"workspaces, {eval_cfg.steps:,} steps"

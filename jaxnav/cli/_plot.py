@@ -15,10 +15,12 @@ from jaxnav.cli._common import (
     check_params,
     check_trajectory_memory,
     choose_steps,
+    holds_outputs,
     info,
     make_controller,
     make_out_dir,
     make_robot,
+    open_result_file,
     sample,
 )
 from jaxnav.paper import _scenarios as scenarios
@@ -122,6 +124,7 @@ def _workspaces(scenario, n, seed, wcfg: WorkspaceConfig, cfg: SimConfig, robot)
     return ws, f"{n} sampled workspace{'s' * (n > 1)}, seed {seed}, {lo}:{hi} obstacles{arm}"
 
 
+@holds_outputs
 def run(args) -> int:
     """The `plot` handler."""
     out = args.out
@@ -149,7 +152,7 @@ def run(args) -> int:
     if args.steps is not None:
         check_trajectory_memory(1 if n is None else n, cfg, arm, controllers=len(args.controller))
     controllers = {name: make_controller(name, eps_max=args.eps_max, params=args.params) for name in args.controller}
-    io.probe_output(out, "file")
+    open_result_file(args, out, "--out")
     ws, title = _workspaces(args.scenario, n, args.seed, wcfg, cfg, robot)
     robot.validate(ws, cfg)  # an arm that cannot reach the scenario fails here, before any message or work
     cfg = choose_steps(ws, cfg, steps=args.steps, horizon_factor=args.horizon_factor, quiet=args.quiet)

@@ -9,7 +9,7 @@ import jax
 
 from jaxnav._errors import JaxnavError
 from jaxnav.cli import _options as opt
-from jaxnav.runs._io import probe_output
+from jaxnav.cli._common import holds_outputs, open_result_file
 
 
 def add_parser(subparsers) -> None:
@@ -31,6 +31,7 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+@holds_outputs
 def run(args) -> int:
     """The `record` handler."""
     import matplotlib
@@ -38,7 +39,7 @@ def run(args) -> int:
     from jaxnav.learn._record import NONINTERACTIVE_BACKENDS, SliderRecorder
     from jaxnav.sim._workspace import sample_workspaces
 
-    probe_output(args.out, "file", "--out")
+    open_result_file(args, args.out, "--out")
     backend = matplotlib.get_backend().lower()
     if backend in NONINTERACTIVE_BACKENDS:
         raise JaxnavError(

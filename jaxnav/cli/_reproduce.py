@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from jaxnav.cli import _options as opt
-from jaxnav.runs import _io as io
+from jaxnav.cli._common import holds_outputs, open_results
 
 
 def add_parser(subparsers) -> None:
@@ -34,11 +34,14 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run, preset="default")
 
 
+@holds_outputs
 def run(args) -> int:
     """The `reproduce` handler."""
     from jaxnav.paper._reproduce import reproduce
 
-    out_dir = io.probe_output(args.out)
-    reproduce(out_dir, preset=args.preset, seed=args.seed, progress=not args.quiet)
+    results = open_results(args, args.out)
+    out_dir = results.path
+    reproduce(results, preset=args.preset, seed=args.seed, progress=not args.quiet)
+    results.publish()
     print(f"jaxnav reproduce: wrote {out_dir / 'report.md'}, results.json, point_mass.csv, arm.csv, figures/")
     return 0

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from jaxnav._errors import JaxnavError
 from jaxnav.cli import _options as opt
-from jaxnav.cli._common import check_sampling_memory, info, versions
+from jaxnav.cli._common import check_sampling_memory, holds_outputs, info, open_results
 from jaxnav.runs._suites import CONTROLLER_NAMES, SPLITS, SUITES, named_entries
 
 STEM = "suite"
@@ -114,6 +114,7 @@ def _slots(world) -> int:
     return world.slots if hasattr(world, "slots") else int(world.n_obstacles[1])
 
 
+@holds_outputs
 def run(args) -> int:
     """The `suite` handler."""
     import jax
@@ -136,7 +137,7 @@ def run(args) -> int:
     suites = args.suites if args.suites is not None else list(SUITES)
     k = max(_slots(SUITES[name].world) for name in suites)
     check_sampling_memory(len(suites) * args.n, k, f"--n {args.n:,} worlds for each of {len(suites)} suite(s)")
-    out_dir = io.probe_output(args.out)
+    results = open_results(args, args.out)
 
     result = evaluate_suite(
         entries,
@@ -153,9 +154,10 @@ def run(args) -> int:
         seed=args.seed,
         controllers={label: {"walls": walls, "type": type(ctl).__name__} for label, (ctl, walls) in entries.items()},
         mlp_files={label: str(path) for label, path, _ in args.mlp},
-        versions=versions(),
+        versions=io.run_info(results.run_id),
     )
-    written = result.write(out_dir, STEM, extra=extra)
+    result.write(results.stage, STEM, extra=extra)
+    written = results.publish()
     print(result.markdown())
     info(args.quiet, "wrote " + ", ".join(str(p) for p in written))
     return 0

@@ -14,13 +14,14 @@ from jaxnav.cli._common import (
     check_horizon_bound,
     check_params,
     check_sampling_memory,
+    holds_outputs,
     info,
     make_controller,
     make_robot,
     num,
+    open_results,
     pct,
 )
-from jaxnav.runs import _io as io
 from jaxnav.sim._config import SimConfig
 from jaxnav.sim._robots import RPArm
 from jaxnav.sim._workspace import WorkspaceConfig
@@ -165,6 +166,7 @@ def _heatmap(grid: dict, axes: tuple[str, str] | None) -> tuple[str, str] | None
     return tuple(several[:2]) if len(several) >= 2 else None
 
 
+@holds_outputs
 def run(args) -> int:
     """The `sweep` handler."""
     from jaxnav.runs._sweep import check_grid, sweep
@@ -198,7 +200,7 @@ def run(args) -> int:
     check_sampling_memory(
         settings * args.n, k, f"--n {args.n:,} workspaces for each of {settings} obstacle setting(s)", EPISODE_BYTES
     )
-    io.probe_output(out_dir)
+    results = open_results(args, out_dir)
     result = sweep(
         grid,
         controllers,
@@ -210,20 +212,19 @@ def run(args) -> int:
         steps=args.steps,
         horizon_factor=args.horizon_factor,
         chunk_size=args.chunk_size,
-        out_dir=out_dir,
+        out_dir=results,
         progress=not args.quiet,
     )
-    written = [out_dir / "sweep.csv", out_dir / "sweep.json"]
     if len(grid.get("n_obstacles", [])) > 1:
-        plot_success_vs(result.rows, "n_obstacles", path=out_dir / "success_vs_obstacles.png")
-        written.append(out_dir / "success_vs_obstacles.png")
+        plot_success_vs(result.rows, "n_obstacles", path=results.stage / "success_vs_obstacles.png")
     if axes is not None:
         for name in args.controllers:
-            path = out_dir / f"heatmap_{name}_{axes[0]}_{axes[1]}.png"
-            plot_heatmap(result.rows, axes[0], axes[1], name, path=path)
-            written.append(path)
+            plot_heatmap(
+                result.rows, axes[0], axes[1], name, path=results.stage / f"heatmap_{name}_{axes[0]}_{axes[1]}.png"
+            )
     else:
         info(args.quiet, "no heatmap: fewer than two numeric axes have several values (see --heatmap)")
+    written = results.publish()
     types = len({type(c) for c in controllers.values()})
     print(
         f"sweep: {len(result.rows)} configurations x {args.n:,} episodes, {result.steps:,} RK4 steps, "

@@ -10,8 +10,7 @@ import jax
 from jaxnav._checks import check_memory
 from jaxnav._errors import JaxnavError
 from jaxnav.cli import _options as opt
-from jaxnav.cli._common import check_horizon_bound, info
-from jaxnav.runs._io import probe_output
+from jaxnav.cli._common import check_horizon_bound, holds_outputs, info, open_result_file
 
 # Bytes that teach holds per workspace and recorded instant while it labels a chunk: the
 # rollout's position and turn angle, the eight label and feature columns, the
@@ -57,6 +56,7 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+@holds_outputs
 def run(args) -> int:
     """The `teach` handler."""
     from jaxnav.learn._data import label_stats, save_dataset, teacher_demonstrations
@@ -81,7 +81,7 @@ def run(args) -> int:
         f"teach: {chunk:,} workspaces per call x {steps:,} steps recorded every {args.stride}",
         hint="take a smaller --chunk, a larger --stride or fewer --steps",
     )
-    probe_output(args.out, "file", "--out")
+    open_result_file(args, args.out, "--out")
     t0 = time.perf_counter()
     ds = teacher_demonstrations(
         jax.random.key(args.seed),

@@ -9,14 +9,8 @@ import time
 
 from jaxnav._errors import JaxnavError
 from jaxnav.cli import _options as opt
-from jaxnav.cli._common import info
+from jaxnav.cli._common import holds_outputs, info, open_result_file
 from jaxnav.learn._mlp import ENCODINGS
-from jaxnav.runs._io import probe_output
-
-
-def _probe(path: str, flag: str) -> None:
-    """Creates the parent directory of an output file and checks that it can be written, before any work."""
-    probe_output(path, "file", flag)
 
 
 def add_parser(subparsers) -> None:
@@ -54,6 +48,7 @@ def _stem(path: str) -> str:
     return path[:-4] if path.endswith(".npz") else path
 
 
+@holds_outputs
 def run(args) -> int:
     """The `train` handler."""
     from jaxnav.learn._data import load_dataset
@@ -65,9 +60,10 @@ def run(args) -> int:
     curves = args.curves or _stem(args.out) + ".loss"
     if args.val_fraction <= 0:
         raise JaxnavError("--val-fraction: need a share in (0, 1)")
-    _probe(args.out, "--out")
-    _probe(plot_path, "--plot")
-    _probe(curves + ".json", "--curves")
+    # Each output file: its folder made and probed, its lock taken, before any work.
+    open_result_file(args, args.out, "--out")
+    open_result_file(args, plot_path, "--plot")
+    open_result_file(args, curves + ".json", "--curves")
     ds, meta = load_dataset(args.data, with_meta=True)
     if ds.n < 2:
         raise JaxnavError(f"--data: {args.data} holds {ds.n} samples, too few to train on")

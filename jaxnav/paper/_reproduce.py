@@ -43,7 +43,7 @@ from jaxnav.paper._scenarios import (
     stall_world,
 )
 from jaxnav.runs._evaluate import evaluate
-from jaxnav.runs._io import probe_output, save_figure, write_csv, write_json
+from jaxnav.runs._io import ResultsDir, run_info, save_figure, write_csv, write_json
 from jaxnav.runs._suites import (
     SUITES,
     SuiteResult,
@@ -677,19 +677,29 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     deterministic and they share no mutable state, so the results do not depend on
     how the threads interleave.
 
+    The folder is published as one unit (`ResultsDir`: its files, then `run.json`
+    with their SHA-256 and the run id), so that a run killed midway leaves the
+    previous complete folder, and a second run into it at the same time is refused.
+
     Args:
-        out_dir: output directory (created).
+        out_dir: output directory (created), or a `ResultsDir` to write into and
+            leave for its owner to publish.
         preset: "quick", "default" (about two minutes on a 2-core CPU) or "full".
         seed: the one seed every random draw derives from.
         progress: stage lines on stderr.
 
     Returns:
-        The results dict written to `results.json`.
+        The results dict, written to `results.json` with the run's `versions` block (`run_info`).
     """
     if preset not in PRESETS:
         raise jaxnav.JaxnavError(f"preset: unknown {preset!r}, expected one of {sorted(PRESETS)}")
+    if not isinstance(out_dir, ResultsDir):
+        with ResultsDir(out_dir, flag="out_dir") as unit:
+            results = reproduce(unit, preset, seed, progress)
+            unit.publish()
+            return results
     pr = PRESETS[preset]
-    out = probe_output(out_dir, flag="out_dir")
+    out = out_dir.stage  # every file goes into the stage, published at once by the owner
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     log = _Log() if progress else _Log(stream=open("/dev/null", "w"))  # noqa: SIM115
@@ -784,14 +794,17 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     write_json(out / "suites.json", {**merged.to_dict(), "theorem1": theorem1, "key": key_info})
     write_csv(out / "point_mass.csv", _flat_rows(results["point_mass"]["rows"]))
     write_csv(out / "arm.csv", _flat_rows(results["arm"]["rows"]))
-    write_json(out / "results.json", results)
+    write_json(out / "results.json", {**results, "versions": run_info(out_dir.run_id)})
     (out / "report.md").write_text(_report(results))
     log.stage("")
     section = sum(v for k, v in log.timings.items() if k.startswith("rules/") and ": evaluate_suite " not in k)
     timings = {**log.timings, "rules_fail_tasks_s": round(section, 2)}
     write_json(out / "timings.json", {**timings, "total_s": round(time.perf_counter() - log.t0, 2)})
     if progress:
-        print(f"reproduce: done in {time.perf_counter() - log.t0:.1f} s; open {out / 'report.md'}", file=sys.stderr)
+        print(
+            f"reproduce: done in {time.perf_counter() - log.t0:.1f} s; open {out_dir.path / 'report.md'}",
+            file=sys.stderr,
+        )
     return results
 
 

@@ -15,7 +15,6 @@ import itertools
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +23,7 @@ import numpy as np
 from jaxnav._checks import check_count
 from jaxnav._errors import JaxnavError
 from jaxnav.runs._evaluate import evaluate, evaluation_kernel
-from jaxnav.runs._io import read_json, write_csv, write_json
+from jaxnav.runs._io import ResultsDir, read_json, run_info, write_csv, write_json
 from jaxnav.runs._resume import evaluate_resumable, fingerprint
 from jaxnav.sim._config import SimConfig, horizon_steps
 from jaxnav.sim._options import KernelOptions, check_options
@@ -160,8 +159,11 @@ def sweep(
             `horizon_steps(..., horizon_factor)` for the slowest configuration.
         chunk_size: episodes per compiled call.
         out_dir: if given, each configuration's chunks and summary are kept there
-            and a rerun skips what is finished; `sweep.csv` and `sweep.json` are
-            rewritten after every configuration.
+            and a rerun skips what is finished; `sweep.csv` (rewritten after every
+            configuration, in the stage) and `sweep.json` are published as one unit
+            at the end (`ResultsDir`, which also refuses a second writer at once). A
+            `ResultsDir` is written into and left for its owner to publish (the
+            CLI adds its figures).
         progress: print a line per configuration and per chunk to stderr.
         options: `KernelOptions` of the evaluation kernel (default `KernelOptions()`).
 
@@ -169,6 +171,13 @@ def sweep(
         A `SweepResult`; `compilations` counts the new compilations of the
         evaluation kernel during the sweep.
     """
+    if out_dir is not None and not isinstance(out_dir, ResultsDir):
+        with ResultsDir(out_dir, flag="out_dir") as results:
+            kwargs = dict(cfg=cfg, ws_config=ws_config, robot=robot, steps=steps, horizon_factor=horizon_factor)
+            kwargs.update(chunk_size=chunk_size, progress=progress, options=options)
+            result = sweep(grid, controllers, n=n, key=key, out_dir=results, **kwargs)
+            results.publish()
+            return result
     cfg = cfg or SimConfig()
     ws_config = ws_config or WorkspaceConfig()
     options = check_options(options)
@@ -194,9 +203,7 @@ def sweep(
 
     if steps is None:
         steps = max(horizon_steps(workspaces[_wkey(ws_config, p)], sim(p), horizon_factor, multiple=64) for p in points)
-    out = Path(out_dir) if out_dir is not None else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+    out = out_dir.path if out_dir is not None else None  # the chunks and rows of finished configurations
     kernel = evaluation_kernel(options)
     rows, cache0 = [], kernel._cache_size()
     for i, p in enumerate(points):
@@ -234,7 +241,7 @@ def sweep(
         if out is not None:
             row_file.parent.mkdir(exist_ok=True)
             write_json(row_file, row)
-            write_csv(out / "sweep.csv", [_flat(r) for r in rows])
+            write_csv(out_dir.stage / "sweep.csv", [_flat(r) for r in rows])
         if progress:
             print(
                 f"sweep:     success {100 * s.success_rate:.1f}% [{100 * s.success_ci95[0]:.1f}, "
@@ -246,11 +253,9 @@ def sweep(
         rows=rows, steps=int(steps), compilations=kernel._cache_size() - cache0, seconds=time.perf_counter() - t0
     )
     if out is not None:
-        write_csv(out / "sweep.csv", [_flat(r) for r in rows])
-        write_json(
-            out / "sweep.json",
-            {"steps": result.steps, "compilations": result.compilations, "configurations": len(rows), "rows": rows},
-        )
+        write_csv(out_dir.stage / "sweep.csv", [_flat(r) for r in rows])
+        record = {"steps": result.steps, "compilations": result.compilations, "configurations": len(rows)}
+        write_json(out_dir.stage / "sweep.json", {**record, "rows": rows, "versions": run_info(out_dir.run_id)})
     return result
 
 
