@@ -187,6 +187,7 @@ def test_evaluate_resume_rerun_gives_the_same_summary(tmp_path, capsys):
     assert [c.stat().st_mtime_ns for c in chunks] == mtimes  # skipped, not recomputed
     second = json.loads((out / "summary.json").read_text())
     first["settings"].pop("elapsed_s"), second["settings"].pop("elapsed_s")
+    assert first["versions"].pop("run_id") != second["versions"].pop("run_id")  # each run has its own id
     assert second == first
     assert stdout2 == stdout
 
@@ -391,4 +392,4 @@ def test_shares_equal_two_process_distributed_run(distributed_run, tmp_path, cap
             np.testing.assert_allclose(a[k], b[k], rtol=2e-6, atol=1e-6, err_msg=k)
         else:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    assert sorted(p.name for p in out.iterdir()) == ["episodes.npz", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["episodes.npz", "run.json", "summary.json"]

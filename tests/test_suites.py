@@ -375,7 +375,7 @@ def test_cli_suite_end_to_end(tmp_path, capsys, tiny_net):
     code, stdout, err = run(argv, capsys)
     assert code == 0, err
     assert "| default-8 v1 | paper | no | 12 |" in stdout and "| default-8 v1 | net | yes | 12 |" in stdout
-    assert {p.name for p in out.iterdir()} == {"suite.md", "suite.csv", "suite.json", "suite.png"}
+    assert {p.name for p in out.iterdir()} == {"suite.md", "suite.csv", "suite.json", "suite.png", "run.json"}
     data = json.loads((out / "suite.json").read_text())
     assert data["seed"] == 3 and data["command"][:2] == ["jaxnav", "suite"]
     assert data["controllers"]["net"] == {"walls": True, "type": "MLPController"}

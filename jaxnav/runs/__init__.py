@@ -17,7 +17,14 @@ from jaxnav.runs._evaluate import (
     evaluate_arrays as evaluate_arrays,
     run_order as run_order,
 )
-from jaxnav.runs._io import load_episodes as load_episodes, save_episodes as save_episodes
+from jaxnav.runs._io import (
+    ResultFile as ResultFile,
+    ResultsDir as ResultsDir,
+    load_episodes as load_episodes,
+    read_run as read_run,
+    run_info as run_info,
+    save_episodes as save_episodes,
+)
 from jaxnav.runs._resume import RunDir as RunDir, evaluate_resumable as evaluate_resumable
 from jaxnav.runs._suites import (
     SUITES as SUITES,
@@ -43,6 +50,8 @@ __all__ = [
     "CHUNK_SIZE",
     "EPISODE_FIELDS",
     "Progress",
+    "ResultFile",
+    "ResultsDir",
     "RunDir",
     "SUITES",
     "SignTest",
@@ -63,6 +72,8 @@ __all__ = [
     "initialize",
     "load_episodes",
     "paired_sign_test",
+    "read_run",
+    "run_info",
     "run_order",
     "sample_suite",
     "save_episodes",
