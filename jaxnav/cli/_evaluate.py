@@ -1,6 +1,6 @@
 """`jaxnav evaluate`: Monte Carlo evaluation of a controller on sampled workspaces.
 
-Writes DIR/summary.json and DIR/episodes.npz and prints a table. `--resume` keeps
+Publishes DIR/summary.json and DIR/episodes.npz as one unit (with DIR/run.json) and prints a table. `--resume` keeps
 finished chunks (a rerun skips them), `--shares P` draws the episodes of a P-process
 run, `--distributed` runs one process of a multi-process evaluation.
 """
@@ -149,13 +149,14 @@ def run(args) -> int:
     if args.distributed:  # before any other JAX call (loading --params included)
         from jaxnav.runs import _distributed as distributed
 
-        # process 0 writes the files (None: the launcher decides)
-        results = open_results(args, out_dir) if args.process_id in (None, 0) else None
+        if args.process_id in (None, 0):  # process 0 writes the files (None: the launcher decides)
+            io.probe_output(out_dir)
         distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     controller = make_controller(args.controller, eps_max=args.eps_max, params=args.params)
     robot = make_robot(args.robot, r1=args.r1, r_max=args.r_max, base=args.base)
     report = _Report.of(args)
-    if args.distributed:
+    if args.distributed:  # process 0 holds the results folder; the others write nothing
+        results = open_results(args, out_dir) if jax.process_index() == 0 else None
         return _run_distributed(args, report, controller, robot, cfg, wcfg, results)
     results = open_results(args, out_dir)
     ws = sample(args.n, robot, wcfg, seed=args.seed, shares=args.shares)
