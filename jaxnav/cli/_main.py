@@ -16,11 +16,13 @@ command refuses what it can before any work: it builds and checks its configs,
 checks step counts and horizons against the integrator's counter
 (`check_horizon_bound`) and array sizes against the memory available
 (`check_sampling_memory`, `check_trajectory_memory`), loads its networks, and
-then probes its output (`io.probe_output`), all before it samples or simulates.
+then probes and locks its output (`_common.open_results` for a results folder, published as one
+unit; `_common.open_result_file` for one file), all before it samples or simulates.
 
 Adding a command: a module with `add_parser(subparsers)` (which builds its parser
 from the shared options of `_options` and calls `set_defaults(func=run)`) and
-`run(args) -> int`, listed in `COMMANDS`. Controllers come from
+`run(args) -> int` (decorated with `_common.holds_outputs`, which releases its output locks when
+it ends), listed in `COMMANDS`. Controllers come from
 `_common.make_controller` (names in `_options.CONTROLLERS`), robots from `make_robot`.
 """
 
