@@ -1,9 +1,8 @@
 """`jaxnav evaluate`: Monte Carlo evaluation of a controller on sampled workspaces.
 
-Publishes DIR/summary.json and DIR/episodes.npz as one unit (with DIR/run.json) and
-prints a table. `--resume` keeps finished chunks (a rerun skips them), `--shares P`
-draws the episodes of a P-process run, `--distributed` runs one process of a
-multi-process evaluation.
+Writes DIR/summary.json and DIR/episodes.npz and prints a table. `--resume` keeps
+finished chunks (a rerun skips them), `--shares P` draws the episodes of a P-process
+run, `--distributed` runs one process of a multi-process evaluation.
 """
 
 from __future__ import annotations
