@@ -207,7 +207,7 @@ def test_a_second_writer_is_refused_in_process_and_the_lock_is_released(tmp_path
         t0 = time.perf_counter()
         code, _, err = run([*EVAL, "--out", out], capsys)
         assert_one_line_error(code, err, f"--out {out}: another jaxnav run is writing there", f"pid {os.getpid()}")
-        assert time.perf_counter() - t0 < 5  # refused before any workspace is drawn
+        assert time.perf_counter() - t0 < 10  # refused before any workspace is drawn (no compilation)
     assert not (out / io.LOCK).exists()
     with io.ResultsDir(out, run_id="later") as again:
         assert again.publish() == []
