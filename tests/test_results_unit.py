@@ -226,6 +226,7 @@ def test_a_second_process_is_refused_and_a_sigkill_leaves_no_stale_lock(tmp_path
     finally:
         holder.send_signal(signal.SIGKILL)
         holder.wait()
+        holder.stdout.close()
     assert (out / io.LOCK).exists()  # left by the kill, but no longer held
     with io.ResultsDir(out) as unit:  # taken over at once; the killed holder's stage is removed
         assert [p.name for p in out.iterdir() if p.name.startswith(io.STAGE_PREFIX)] == [unit.stage.name]
