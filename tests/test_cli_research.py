@@ -187,7 +187,6 @@ def test_evaluate_resume_rerun_gives_the_same_summary(tmp_path, capsys):
     assert [c.stat().st_mtime_ns for c in chunks] == mtimes  # skipped, not recomputed
     second = json.loads((out / "summary.json").read_text())
     first["settings"].pop("elapsed_s"), second["settings"].pop("elapsed_s")
-    assert first["versions"].pop("run_id") != second["versions"].pop("run_id")  # each run has its own id
     assert second == first
     assert stdout2 == stdout
 

@@ -40,7 +40,7 @@ def test_reproduce_writes_the_folder_and_reruns_exactly(tmp_path, tiny):
     b = reproduce.reproduce(tmp_path / "b", preset=tiny, seed=3, progress=False)
     ja = json.loads((tmp_path / "a" / "results.json").read_text())
     jb = json.loads((tmp_path / "b" / "results.json").read_text())
-    assert ja.pop("versions")["run_id"] != jb.pop("versions")["run_id"]  # each run has its own id
+    assert "run_id" not in ja["versions"]  # the records carry no run id, so reruns write the same bytes
     assert ja == jb and a == b
     assert (tmp_path / "a" / "report.md").read_text() == (tmp_path / "b" / "report.md").read_text()
     for f in (

@@ -151,7 +151,7 @@ def test_evaluate_killed_while_publishing_is_finished_by_the_next_run(tmp_path, 
     first = io.read_run(out)
     assert sorted(first["files"]) == ["episodes.npz", "summary.json"]
     summary = io.read_json(out / "summary.json")
-    assert summary["versions"]["run_id"] == first["run_id"]
+    assert "run_id" not in summary["versions"]  # only run.json names the run
     # A stage whose run.json is written is a complete run, whatever happened to its process.
     stage = out / f"{io.STAGE_PREFIX}run-x"
     stage.mkdir()
@@ -341,6 +341,7 @@ def test_every_result_records_the_run(tmp_path, capsys):
     assert code == 0, err
     manifest = io.read_run(out)
     record = io.read_json(out / "summary.json")["versions"]
-    assert record == manifest["versions"] == io.run_info(manifest["run_id"])
+    assert manifest["versions"] == {"run_id": manifest["run_id"], **record} == io.run_info(manifest["run_id"])
+    assert record == io.run_info()
     assert record["x64"] is False and record["dtype"] == "float32" and record["platform"] == "cpu"
-    assert record["devices"] >= 1 and record["jaxnav"] and record["run_id"] == manifest["run_id"]
+    assert record["devices"] >= 1 and record["jaxnav"]

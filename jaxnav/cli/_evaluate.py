@@ -276,7 +276,7 @@ class _Report:
             distributed=distributed,
             elapsed_s=round(elapsed, 3),
         )
-        record = dict(summary.to_dict(), settings=settings, versions=io.run_info(results.run_id))
+        record = dict(summary.to_dict(), settings=settings, versions=io.run_info())
         extra = {f"workspace_{k}": np.asarray(v) for k, v in ws._asdict().items()}
         io.save_episodes(results.stage / "episodes.npz", summary.episodes, extra=extra)
         io.write_json(results.stage / "summary.json", record)

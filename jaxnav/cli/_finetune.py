@@ -310,9 +310,7 @@ def run(args) -> int:
         ],
     )
     plot_finetune_history(history, stage / "learning_curve.png", title=f"fine-tuning {args.params.name}")
-    record = dict(
-        before=before.to_dict(), after=after.to_dict(), settings=settings, versions=io.run_info(results.run_id)
-    )
+    record = dict(before=before.to_dict(), after=after.to_dict(), settings=settings, versions=io.run_info())
     io.write_json(stage / "finetune.json", record)
     results.publish()
     title = (

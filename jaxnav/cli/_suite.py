@@ -154,7 +154,7 @@ def run(args) -> int:
         seed=args.seed,
         controllers={label: {"walls": walls, "type": type(ctl).__name__} for label, (ctl, walls) in entries.items()},
         mlp_files={label: str(path) for label, path, _ in args.mlp},
-        versions=io.run_info(results.run_id),
+        versions=io.run_info(),
     )
     result.write(results.stage, STEM, extra=extra)
     written = results.publish()

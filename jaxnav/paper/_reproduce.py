@@ -794,7 +794,7 @@ def reproduce(out_dir, preset: str = "default", seed: int = 0, progress: bool = 
     write_json(out / "suites.json", {**merged.to_dict(), "theorem1": theorem1, "key": key_info})
     write_csv(out / "point_mass.csv", _flat_rows(results["point_mass"]["rows"]))
     write_csv(out / "arm.csv", _flat_rows(results["arm"]["rows"]))
-    write_json(out / "results.json", {**results, "versions": run_info(out_dir.run_id)})
+    write_json(out / "results.json", {**results, "versions": run_info()})
     (out / "report.md").write_text(_report(results))
     log.stage("")
     section = sum(v for k, v in log.timings.items() if k.startswith("rules/") and ": evaluate_suite " not in k)

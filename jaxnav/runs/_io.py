@@ -274,22 +274,28 @@ def new_run_id() -> str:
     return time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + secrets.token_hex(4)
 
 
-def run_info(run_id: str | None) -> dict:
-    """What a result depends on besides its inputs, with the run that made it; every result records it.
+def run_info(run_id: str | None = None) -> dict:
+    """What a result depends on besides its inputs; every result records it.
+
+    The records themselves (`summary.json`, `results.json`, ...) carry no run id, so
+    two runs with the same inputs on the same set-up write the same bytes; the run id
+    is in the folder's `run.json`, which binds each file to the run by its hash.
 
     Args:
-        run_id: the run's id (`ResultsDir.run_id`), or None where a result has no run.
+        run_id: the run's id (`ResultsDir.run_id`) for the manifest; None leaves it out.
 
     Returns:
-        A JSON-ready dict: `run_id`, the versions of jaxnav, JAX, NumPy and Python,
-        `platform` (`backend`, the same) and `devices` (local device count),
-        `processes`, the `x64` flag (`jax.config.jax_enable_x64`: under it the same
-        seed draws other workspaces) and `dtype`, the default float type.
+        A JSON-ready dict: `run_id` (where given), the versions of jaxnav, JAX, NumPy
+        and Python, `platform` (`backend`, the same) and `devices` (local device
+        count), `processes`, the `x64` flag (`jax.config.jax_enable_x64`; the samplers
+        draw the same worlds either way, the simulation runs in the other precision)
+        and `dtype`, the default float type.
     """
     from jaxnav import __version__  # the facade above this layer is loaded by the time a run writes
 
+    run = {} if run_id is None else {"run_id": run_id}
     return dict(
-        run_id=run_id,
+        **run,
         jaxnav=__version__,
         jax=jax.__version__,
         numpy=np.__version__,

@@ -255,7 +255,7 @@ def sweep(
     if out is not None:
         write_csv(out_dir.stage / "sweep.csv", [_flat(r) for r in rows])
         record = {"steps": result.steps, "compilations": result.compilations, "configurations": len(rows)}
-        write_json(out_dir.stage / "sweep.json", {**record, "rows": rows, "versions": run_info(out_dir.run_id)})
+        write_json(out_dir.stage / "sweep.json", {**record, "rows": rows, "versions": run_info()})
     return result
 
 
