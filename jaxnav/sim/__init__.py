@@ -5,7 +5,9 @@ and batched with `vmap`.
 
 from jaxnav.sim._config import (
     SimConfig as SimConfig,
+    check_step_length as check_step_length,
     horizon_steps as horizon_steps,
+    largest_safe_dt as largest_safe_dt,
     obstacle_free_time as obstacle_free_time,
     saved_instants as saved_instants,
     trajectory_bytes as trajectory_bytes,
@@ -86,8 +88,10 @@ __all__ = [
     "WorkspaceConfig",
     "batch_mesh",
     "cartesian_velocity",
+    "check_step_length",
     "final_episode",
     "horizon_steps",
+    "largest_safe_dt",
     "make_workspaces",
     "observe",
     "obstacle_free_time",

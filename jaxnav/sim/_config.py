@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import jax
 import numpy as np
@@ -155,6 +156,76 @@ def check_horizon(
         f"horizon: {horizon} needs {steps:.3g} steps of dt = {dt:g} s, more than the {MAX_STEPS:,} that the "
         f"integrator counts; {hint}"
     )
+
+
+def largest_safe_dt(v0, min_radius, robot_radius) -> float:
+    """The largest `dt` at which no step can cross a whole inflated obstacle.
+
+    The speed of eq. (2) is `|v0| d^2 / d0^2 <= |v0|` (the distance to the target never
+    rises for `|eps| <= pi/2`), so a step is at most `|v0| dt` long. An inflated disk of
+    radius `r + rt` has diameter `2 (r + rt)`: a step no longer than that has an end in
+    or on every disk its segment crosses through the middle.
+
+    Args:
+        v0: `|v0|`, length / second (the largest, for an array).
+        min_radius: the smallest obstacle radius, length.
+        robot_radius: `rt`, length (the smallest, for an array).
+
+    Returns:
+        `2 (min_radius + rt) / |v0|`, seconds.
+    """
+    v = float(np.max(np.abs(np.asarray(v0, dtype=float))))
+    rt = float(np.min(np.asarray(robot_radius, dtype=float)))
+    return 2.0 * (float(min_radius) + rt) / v
+
+
+def step_length_message(cfg: SimConfig, min_radius, what: str = "the obstacles given") -> str | None:
+    """The warning for a `dt` at which one step can cross a whole obstacle, or None.
+
+    Statuses stay right at any `dt` (collisions, exits and the target are checked
+    along each step's segment); the warning is about the controller, which sees the
+    world at step ends only and so has no step at which to turn away.
+
+    Args:
+        cfg: the `SimConfig` (its `dt`, `v0` and `robot_radius`; the largest `dt`
+            and `v0` for arrays); traced values give None.
+        min_radius: the smallest obstacle radius, length; None (no obstacle) gives None.
+        what: where `min_radius` comes from, for the message.
+
+    Returns:
+        A one-line message naming the largest safe `dt`, or None when `dt` is safe.
+    """
+    if min_radius is None or isinstance(cfg.dt, jax.core.Tracer) or isinstance(cfg.v0, jax.core.Tracer):
+        return None
+    if isinstance(cfg.robot_radius, jax.core.Tracer):
+        return None
+    dt = float(np.max(np.asarray(cfg.dt, dtype=float)))
+    v = float(np.max(np.abs(np.asarray(cfg.v0, dtype=float))))
+    safe = largest_safe_dt(v, min_radius, cfg.robot_radius)
+    if not (math.isfinite(safe) and dt > safe):
+        return None
+    rt = float(np.min(np.asarray(cfg.robot_radius, dtype=float)))
+    return (
+        f"dt: a step of up to |v0| dt = {v * dt:.4g} can cross a whole obstacle (smallest inflated diameter "
+        f"2 (r + rt) = {2.0 * (float(min_radius) + rt):.4g}, {what}), so the controller has no step at which to "
+        f"react; statuses stay right (each step is checked along its segment); the largest safe dt is {safe:.4g} s"
+    )
+
+
+def check_step_length(cfg: SimConfig, min_radius, what: str = "the obstacles given", stacklevel: int = 2) -> None:
+    """Warns (`UserWarning`) when one step of `cfg.dt` can cross a whole obstacle.
+
+    On concrete values only; a no-op for traced ones. See `step_length_message`.
+
+    Args:
+        cfg: the `SimConfig`.
+        min_radius: the smallest obstacle radius, length, or None.
+        what: where `min_radius` comes from, for the message.
+        stacklevel: passed to `warnings.warn`.
+    """
+    message = step_length_message(cfg, min_radius, what)
+    if message is not None:
+        warnings.warn(message, UserWarning, stacklevel=stacklevel + 1)
 
 
 def saved_instants(cfg: SimConfig) -> int:

@@ -44,7 +44,13 @@ from jax.custom_batching import custom_vmap
 
 from jaxnav._checks import check_dtype, check_memory, is_traced
 from jaxnav._errors import JaxnavError
-from jaxnav.sim._config import SimConfig, obstacle_free_time, saved_instants, trajectory_bytes
+from jaxnav.sim._config import (
+    SimConfig,
+    check_step_length,
+    obstacle_free_time,
+    saved_instants,
+    trajectory_bytes,
+)
 from jaxnav.sim._observe import clearance_offset
 from jaxnav.sim._options import DEFAULT_OPTIONS, KernelOptions, check_options
 from jaxnav.sim._robots import Aux, Scene, check_robot, vector_field
@@ -215,6 +221,114 @@ def _status_of(robot, y, k1, aux: Aux, scene: Scene, target_radius):
     return jnp.where(finite, s, jnp.int32(Status.NUMERICAL))
 
 
+def segment_disk_clearance2(ox, oy, sx, sy, lo=0.0, hi=1.0):
+    """Squared distance from disk centres to a piece of a straight segment.
+
+    The segment runs from `p1` back to `p0 = p1 - s`: `x(tau) = p1 - tau s`. With
+    `(ox, oy) = o - p1` the offsets of the centres from `p1`,
+    `|o - x(tau)|^2 = q + 2 tau (o - p1).s + tau^2 |s|^2`, a parabola in `tau` whose
+    minimum over `[lo, hi]` is at the clamped parameter `clip(-(o - p1).s / |s|^2, lo, hi)`.
+    Exact in exact arithmetic; a segment of length zero gives the distance to `p1`.
+
+    Args:
+        ox, oy: `[K]` centre minus `p1`, length.
+        sx, sy: `[]` the segment `p1 - p0`, length.
+        lo, hi: `[]` the piece of the segment, `0 <= lo <= hi <= 1` (0 is `p1`, 1 is `p0`).
+
+    Returns:
+        `[K]` the smallest squared centre distance over the piece, length^2.
+    """
+    sq = sx * sx + sy * sy
+    inv = jnp.where(sq > 0, 1.0 / jnp.where(sq > 0, sq, 1.0), 0.0)
+    b = ox * sx + oy * sy  # [K] the one extra dot product per obstacle
+    tau = jnp.clip(-b * inv, lo, hi)
+    return (ox * ox + oy * oy) + tau * (2.0 * b + tau * sq)
+
+
+def _step_status(robot, y1, k1, aux: Aux, pos0, d0, scene: Scene, target_radius):
+    """Status of a step from `pos0` to the new state, with swept checks, and its ending fraction.
+
+    The controlled point is taken to move along the straight segment from `pos0`
+    to `aux.pos` within the step, and every event is judged on that segment:
+
+    - the target is entered at the first crossing of its boundary along the
+      segment: where the step ends inside the disk, at the fraction interpolated
+      from the distances `(d0 - rT) / (d0 - d1)` (d is monotone within a step for
+      `|eps| <= pi/2`); where it ends outside but the segment passes through the
+      disk, at the segment's exact first crossing;
+    - the segment is cut there, and COLLIDED holds if the cut segment comes
+      closer than `r_k + rt` to an obstacle centre (closest point on the segment,
+      clamped parameter; exact for the segment), so the earlier of a collision
+      and the target along the segment decides; an uncut step also collides when
+      its end does (`aux.R < 0`, the end-of-step test);
+    - the workspace box, shrunk by `rt`, is convex, so the segment leaves it iff
+      its (cut) end does: OUT_OF_BOUNDS is judged at the cut end;
+    - JOINT_LIMIT (the arm) is judged at the end state, before REACHED as at a
+      step end: the joint state at a crossing is not computed, so a step that
+      ends beyond a joint limit is never a success (conservative). Along the
+      gripper's segment `r = |x - base| - r1` is convex, so `r > r_max` inside a
+      step shows at an end, and `r < 0` means entering the base disk, an
+      obstacle that the swept test covers.
+
+    Touching an inflated disk (clearance exactly 0) is not a collision, as at a
+    step end. The arm's links are not bodies of the model: only the gripper is
+    checked, against the workspace's obstacles and the base disk.
+
+    Args:
+        robot: the `Robot`.
+        y1, k1: the new state and its derivative (pytrees of the robot's state).
+        aux: the vector field's `Aux` at the new state (`pos` `[2]`, `d`, `R` `[]`).
+        pos0: `[2]` controlled point at the start of the step.
+        d0: `[]` distance to the target centre at the start of the step.
+        scene: the episode's `Scene`.
+        target_radius: `rT`, length.
+
+    Returns:
+        `(status, frac)`: the int32 `Status` (TIMEOUT while running) and the
+        fraction of the step at which the episode ended (1 unless REACHED).
+    """
+    dtype = aux.d.dtype
+    rT = jnp.asarray(target_radius, dtype)
+    finite = _all(jnp.isfinite, *jax.tree.leaves(y1), *jax.tree.leaves(k1), aux.R)
+    p1x, p1y = aux.pos[0], aux.pos[1]
+    sx, sy = p1x - pos0[0], p1y - pos0[1]  # the segment p1 - p0
+    sq = sx * sx + sy * sy
+    # The target: the segment's crossings of |x - T| = rT solve sq l^2 - 2 b l + c = 0
+    # in l (0 at p0, 1 at p1); the first one is c / (b + sqrt(b^2 - sq c)) (no cancellation).
+    tx, ty = scene.target[0] - pos0[0], scene.target[1] - pos0[1]
+    b = tx * sx + ty * sy
+    c = tx * tx + ty * ty - rT * rT
+    disc = b * b - sq * c
+    at_end = aux.d <= rT
+    through = ~at_end & (b > 0) & (b < sq) & (disc >= 0)
+    l_through = c / jnp.where(through, b + jnp.sqrt(jnp.where(through, disc, 0.0)), 1.0)
+    l_end = (d0 - rT) / (d0 - aux.d)
+    lam = jnp.where(at_end, l_end, jnp.where(through, l_through, 1.0))
+    lam = jnp.clip(jnp.where(jnp.isfinite(lam), lam, 1.0), 0.0, 1.0)
+    reached = at_end | through
+    # Obstacles on the segment cut at the target (`tau` in [1 - lam, 1]; 0 is p1).
+    offset = scene.offset
+    if offset is None:
+        offset = clearance_offset(scene.radii, scene.mask, scene.robot_radius)
+    ox, oy = scene.centers[:, 0] - p1x, scene.centers[:, 1] - p1y  # as in `geometry`, which XLA shares
+    dist2 = segment_disk_clearance2(ox, oy, sx, sy, 1.0 - jnp.where(reached, lam, 1.0), 1.0)
+    hit = jnp.any((offset > 0) & (dist2 < offset * offset))  # masked slots have offset -FAR
+    collided = hit | (~reached & (aux.R < 0))
+    # The box test at the cut end (the step's end unless the target cut it).
+    ex = jnp.where(reached, pos0[0] + lam * sx, p1x)
+    ey = jnp.where(reached, pos0[1] + lam * sy, p1y)
+    rt = scene.robot_radius
+    inside = [(p - rt >= 0) & (p + rt <= w) for p, w in zip((ex, ey), _components(scene.size))]
+    oob = ~(inside[0] & inside[1])
+    s = jnp.int32(Status.TIMEOUT)
+    s = jnp.where(reached, jnp.int32(Status.REACHED), s)
+    s = jnp.where(robot.limit_violated(y1), jnp.int32(Status.JOINT_LIMIT), s)
+    s = jnp.where(oob, jnp.int32(Status.OUT_OF_BOUNDS), s)
+    s = jnp.where(collided, jnp.int32(Status.COLLIDED), s)
+    s = jnp.where(finite, s, jnp.int32(Status.NUMERICAL))
+    return s, jnp.where(s == Status.REACHED, lam, 1.0)
+
+
 def _scene(ws1, cfg: SimConfig, robot) -> Scene:
     start, target, centers, radii, mask, size = ws1
     dtype = start.dtype
@@ -331,14 +445,12 @@ def _episode_step(c: Carry, i, scene: Scene, controller, cfg: SimConfig, robot, 
     # Computed once and stored: every carry update below reads them.
     auxn = auxn._replace(d=_stored_real(auxn.d, one, opts))
     y1 = _unpack(z1)
-    new = _status_of(robot, y1, _unpack(k1n), auxn, scene, rT)
+    pos0 = robot.position(_unpack(c.z))
+    # Swept checks along the segment pos0 -> pos1; `frac`: the fraction of the step at
+    # which the target boundary was crossed for REACHED, 1 for every other ending.
+    new, frac = _step_status(robot, y1, _unpack(k1n), auxn, pos0, c.d, scene, rT)
     new = _stored_real(new.astype(dtype), one, opts).astype(jnp.int32)
     ended = new != Status.TIMEOUT
-    # Fraction of the step at which the target boundary was crossed (d is monotone
-    # within a step for |eps| <= pi/2); 1 for every other ending.
-    frac = jnp.where(new == Status.REACHED, (c.d - rT) / (c.d - auxn.d), 1.0)
-    frac = jnp.clip(jnp.where(jnp.isfinite(frac), frac, 1.0), 0.0, 1.0)
-    pos0 = robot.position(_unpack(c.z))
     sq = (auxn.pos[0] - pos0[0]) ** 2 + (auxn.pos[1] - pos0[1]) ** 2
     seg = jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)  # NaN-free gradient at 0
     t = jnp.asarray(i, dtype) * dt
@@ -832,6 +944,26 @@ def check_inputs(ws: Workspace, cfg: SimConfig, robot=None, controller=_NO_CONTR
     if np.ndim(cfg.robot_radius) == 0 and np.ndim(cfg.target_radius) == 0:
         validate_geometry(ws, robot_radius=float(cfg.robot_radius), target_radius=float(cfg.target_radius))
     robot.validate(ws, cfg)
+    check_step_length(cfg, smallest_radius(ws, robot), stacklevel=3)
+
+
+def smallest_radius(ws: Workspace, robot=None) -> float | None:
+    """The smallest radius of a concrete batch's obstacles and the robot's own (the arm's base disk).
+
+    Args:
+        ws: a `Workspace` of concrete arrays.
+        robot: a `Robot` (None: the point mass).
+
+    Returns:
+        The smallest radius, length, or None when there is no obstacle at all.
+    """
+    robot = check_robot(robot)
+    radii = np.asarray(ws.radii)[np.asarray(ws.mask, bool)]
+    if robot.n_artificial and ws.batch_size:
+        k = ws.radii.shape[1]
+        _, r, m = robot.obstacles(ws.centers[0], ws.radii[0], ws.mask[0])
+        radii = np.concatenate([radii, np.asarray(r[k:])[np.asarray(m[k:], bool)]])
+    return float(np.min(radii)) if radii.size else None
 
 
 def _rollout_impl(ws, controller, cfg, robot, remat=False, options=DEFAULT_OPTIONS):
