@@ -21,7 +21,14 @@ from jaxnav._checks import check_memory
 from jaxnav._errors import JaxnavError
 from jaxnav.cli._options import CONTROLLERS, ROBOTS
 from jaxnav.runs import _io as io
-from jaxnav.sim._config import SimConfig, check_horizon, horizon_steps, obstacle_free_time, trajectory_bytes
+from jaxnav.sim._config import (
+    SimConfig,
+    check_horizon,
+    horizon_steps,
+    obstacle_free_time,
+    step_length_message,
+    trajectory_bytes,
+)
 from jaxnav.sim._controllers import APFController, TeacherController, strong_leaves
 from jaxnav.sim._robots import PointMass, RPArm
 from jaxnav.sim._workspace import WorkspaceConfig, sample_shares, sample_workspaces
@@ -149,19 +156,47 @@ def choose_steps(ws, cfg: SimConfig, *, steps: int | None, horizon_factor: float
 STEPS_HINT = "take a larger --dt, a smaller --horizon-factor or a fixed --steps"
 
 
+STEP_WARNING = "dt: a step of"
+"""How the library's step-length warning starts; the command line prints its own instead (`warn_step_length`)."""
+
+
+def warn_step_length(wcfg: WorkspaceConfig, cfg: SimConfig) -> None:
+    """One line on stderr when a step of `cfg.dt` can cross a whole obstacle that `wcfg` may draw.
+
+    The bound is the smallest radius of `wcfg.radius_range` (see
+    `jaxnav.sim.largest_safe_dt`); the line names the largest safe `dt`. Printed before
+    any workspace is drawn; the library's own warning on the drawn obstacles is then
+    not shown (`main` filters it), so a run prints one line.
+    """
+    if wcfg.n_obstacles[1] < 1:
+        return
+    message = step_length_message(cfg, float(wcfg.radius_range[0]), "the smallest radius --radius-range allows")
+    if message is not None:
+        print(f"{PROG}: warning: {message}", file=sys.stderr, flush=True)
+
+
 def check_horizon_bound(
-    wcfg: WorkspaceConfig, cfg: SimConfig, *, steps: int | None, horizon_factor: float, multiple: int = 1
+    wcfg: WorkspaceConfig,
+    cfg: SimConfig,
+    *,
+    steps: int | None,
+    horizon_factor: float,
+    multiple: int = 1,
+    warn: bool = True,
 ) -> int:
     """Without `steps`, refuses a horizon that overflows the step counter before any workspace is drawn.
 
     The bound is the horizon of the closest start and target that sampling allows
     (`min_start_target` apart, `t*` grows with the distance), at `cfg`'s `dt`, `v0` and
     target radius: if even that one is too long, every draw is. Longer draws are caught
-    by `horizon_steps` after sampling.
+    by `horizon_steps` after sampling. With `warn`, it also prints `warn_step_length`'s
+    line for `cfg`'s `dt`.
 
     Returns:
         `steps` if given, else the bound: the fewest steps the chosen horizon can have.
     """
+    if warn:
+        warn_step_length(wcfg, cfg)
     if steps is not None:
         return steps
     d0 = float(wcfg.min_start_target)

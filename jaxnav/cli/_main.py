@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 
 import jax
 
@@ -47,7 +48,7 @@ from jaxnav.cli import (
     _teach,
     _train,
 )
-from jaxnav.cli._common import PROG
+from jaxnav.cli._common import PROG, STEP_WARNING
 
 COMMANDS = (_evaluate, _plot, _sweep, _finetune, _reproduce, _benchmark, _teach, _train, _record, _suite)
 """The command modules, in the order `jaxnav --help` lists them."""
@@ -81,7 +82,11 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = argv
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            # The commands print the step-length warning as one line before the work
+            # (`_common.warn_step_length`); the library's, on the drawn obstacles, would repeat it.
+            warnings.filterwarnings("ignore", message=STEP_WARNING, category=UserWarning)
+            return int(args.func(args) or 0)
     except JaxnavError as e:
         _fail(str(e))
     except KeyboardInterrupt:

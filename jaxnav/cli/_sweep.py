@@ -4,6 +4,7 @@ resumable; writes DIR/sweep.csv, sweep.json and plots."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import jax
 
@@ -21,6 +22,7 @@ from jaxnav.cli._common import (
     num,
     open_results,
     pct,
+    warn_step_length,
 )
 from jaxnav.sim._config import SimConfig
 from jaxnav.sim._robots import RPArm
@@ -194,6 +196,13 @@ def run(args) -> int:
         steps=args.steps,
         horizon_factor=args.horizon_factor,
         multiple=64,
+        warn=False,
+    )
+    # The longest step of the grid (largest dt and v0) against its smallest obstacles.
+    smallest = min((r[0] for r in grid.get("radius_range", [wbase.radius_range])), default=wbase.radius_range[0])
+    warn_step_length(
+        dataclasses.replace(wbase, radius_range=(smallest, wbase.radius_range[1])),
+        base.replace(dt=max(grid.get("dt", [_DT])), v0=max(grid.get("v0", [_V0]))),
     )
     settings = len(grid.get("n_obstacles", [None])) * len(grid.get("radius_range", [None]))
     k = max(grid.get("n_obstacles", [wbase.n_obstacles[1]]))
