@@ -383,3 +383,16 @@ def test_cli_warns_in_one_line(capsys):
     # No obstacles, nothing to cross.
     warn_step_length(jaxnav.WorkspaceConfig(n_obstacles=(0, 0)), jaxnav.SimConfig(dt=4.0))
     assert capsys.readouterr().err == ""
+
+
+def test_cli_prints_the_warning_once_before_the_work(tmp_path, capsys):
+    from jaxnav.cli import _main as cli
+
+    argv = ["evaluate", "--controller", "apf", "--n", "4", "--obstacles", "2:2", "--seed", "1"]
+    argv += ["--dt", "4", "--steps", "20", "--out", str(tmp_path / "run")]
+    assert cli.main(argv) == 0
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "warning" in line.lower()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("jaxnav: warning: dt: ") and "the largest safe dt is 0.8333 s" in lines[0]
+    assert "UserWarning" not in err

@@ -172,11 +172,11 @@ def largest_safe_dt(v0, min_radius, robot_radius) -> float:
         robot_radius: `rt`, length (the smallest, for an array).
 
     Returns:
-        `2 (min_radius + rt) / |v0|`, seconds.
+        `2 (min_radius + rt) / |v0|`, seconds (infinite for `v0 = 0`).
     """
     v = float(np.max(np.abs(np.asarray(v0, dtype=float))))
     rt = float(np.min(np.asarray(robot_radius, dtype=float)))
-    return 2.0 * (float(min_radius) + rt) / v
+    return 2.0 * (float(min_radius) + rt) / v if v > 0 else math.inf
 
 
 def step_length_message(cfg: SimConfig, min_radius, what: str = "the obstacles given") -> str | None:
