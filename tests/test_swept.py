@@ -392,7 +392,7 @@ def test_cli_prints_the_warning_once_before_the_work(tmp_path, capsys):
     argv += ["--dt", "4", "--steps", "20", "--out", str(tmp_path / "run")]
     assert cli.main(argv) == 0
     err = capsys.readouterr().err
-    lines = [line for line in err.splitlines() if "warning" in line.lower()]
+    lines = [line for line in err.splitlines() if line.startswith("jaxnav: warning:")]
     assert len(lines) == 1, err
     assert lines[0].startswith("jaxnav: warning: dt: ") and "the largest safe dt is 0.8333 s" in lines[0]
-    assert "UserWarning" not in err
+    assert "UserWarning" not in err and err.count("can cross a whole obstacle") == 1
