@@ -10,11 +10,47 @@ controller type do.
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
 import jax
 import numpy as np
 import pytest
 
 import jaxnav
+
+# Compilations shorter than this are not written to the run's compilation cache: they
+# take about as long as reading the entry back.
+CACHE_MIN_COMPILE_SECS = "0.2"
+
+
+def pytest_configure(config):
+    """One persistent XLA compilation cache for the whole run, in a fresh temporary folder.
+
+    The two xdist workers, the subprocesses the CLI tests start and the notebook kernels
+    compile many of the same programs; with the cache each is compiled once per run and
+    read back elsewhere (the same executable, so the same bits). The controller process
+    creates the folder and passes it on in `JAX_COMPILATION_CACHE_DIR`, which workers and
+    subprocesses inherit; a folder set by the caller is used as it is. The folder starts
+    empty, so a run from a clean clone pays every compilation once.
+    """
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        path = tempfile.mkdtemp(prefix="jaxnav-tests-xla-cache-")
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+
+        def remove():
+            os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+            shutil.rmtree(path, ignore_errors=True)
+
+        config.add_cleanup(remove)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", CACHE_MIN_COMPILE_SECS)
+    # This process imported JAX before the hook ran: set its options directly.
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    jax.config.update(
+        "jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
+    )
+
 
 K_SLOTS = 4
 

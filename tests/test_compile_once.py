@@ -4,7 +4,10 @@
 
 Backend compilations are counted with `jax.monitoring` (every XLA compilation, of
 any function, reports its duration under one event name), so a recompilation
-anywhere on the path of `rollout` or `evaluate` (helpers included) is caught.
+anywhere on the path of `rollout` or `evaluate` (helpers included) is caught. The
+test run shares a persistent compilation cache (`tests/conftest.py`), where a program
+another process compiled is read back instead of compiled: such a cache hit counts as
+a compilation too.
 """
 
 import contextlib
@@ -19,6 +22,7 @@ from jaxnav.learn._mlp import MLPController
 from jaxnav.learn._nn import init_mlp, make_net
 
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+CACHE_HIT_EVENT = "/jax/compilation_cache/cache_hits"
 B, K, STEPS = 8, 4, 128
 WS_CONFIG = jaxnav.WorkspaceConfig(n_obstacles=(0, K), radius_range=(1.0, 2.5), min_start_target=8.0)
 
@@ -31,11 +35,17 @@ def count_compilations():
         if name == COMPILE_EVENT:
             events.append(secs)
 
+    def hit_listener(name, **kwargs):
+        if name == CACHE_HIT_EVENT:
+            events.append(0.0)
+
     jax.monitoring.register_event_duration_secs_listener(listener)
+    jax.monitoring.register_event_listener(hit_listener)
     try:
         yield events
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
+        jax.monitoring.unregister_event_listener(hit_listener)
 
 
 def _mlp(seed: int) -> MLPController:
