@@ -4,9 +4,9 @@
 and rationals for float32 inputs. These tests check each documented bound on dense
 grids and by hypothesis, exactness in float64, the derivatives, the fused
 observation against the textbook formulas, the MLP's `tanh_form` against the
-plain network, and finally that the float32 fast path ends 10,000 episodes (2,000
-in the default run, 10,000 with `-m slow`) with the same status as the plain
-float64 formulas on at least 99.9 % of them: for
+plain network, and finally that the float32 fast path ends 10,000 episodes with
+the same status as the plain float64 formulas on at least 99.9 % of them (for the
+teacher 2,000 in the default run, 10,000 with `-m slow`): for
 the teacher a NumPy implementation of the same step
 (`jaxnav.bench.numpy_teacher_run`), for a trained MLP controller the plain
 networks (`fast=False`) in float64.
@@ -276,8 +276,8 @@ def test_chunked_nearest_obstacle_equals_one_reduction(monkeypatch):
 # ------------------------------------------------------------------ statuses against the plain implementation
 
 
-# The 10,000-episode checks are the documented ones (`-m slow`); the default run checks the
-# same bound on 2,000 episodes (at most two disagreements).
+# The NumPy reference dominates the teacher's check: the 10,000-episode check runs with
+# `-m slow`, the default run checks the same bound on 2,000 episodes (at most two disagreements).
 EPISODES = [2_000, pytest.param(10_000, marks=pytest.mark.slow)]
 
 
@@ -304,10 +304,10 @@ def _to64(tree):
     )
 
 
-@pytest.mark.parametrize("n", EPISODES)
-def test_fast_float32_mlp_statuses_match_plain_float64(n):
+def test_fast_float32_mlp_statuses_match_plain_float64_on_10k_workspaces():
     ctl, _ = load_mlp(TRAINED_MLP)  # a trained controller (relative encoding, width 32)
     assert ctl.fast
+    n = 10_000
     ws = jaxnav.sample_workspaces(jax.random.key(2027), n, jaxnav.WorkspaceConfig())
     cfg = jaxnav.SimConfig(save_every=0)
     cfg = cfg.replace(steps=jaxnav.horizon_steps(ws, cfg, 1.5, multiple=64))
