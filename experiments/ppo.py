@@ -5,9 +5,8 @@ clipped-surrogate updates of `--updates-per-call` updates are one jitted functio
 vmapped over `--seeds` seeds (each seed its own `--envs` environments); the script
 calls it until `--updates` updates are done or `--budget-min` minutes have passed,
 printing a progress line after each call. `--stop-after N` stops after `N` updates
-while the learning rate still decays over `--updates`: the committed run (stopped by
-its 20-minute budget at 960 updates) is retrained exactly, on any machine, by
-`--stop-after 960 --budget-min 0`. The JSON records the updates done and what stopped
+while the learning rate still decays over `--updates`: the committed run is
+`--stop-after 960 --budget-min 0`, the same bits on any machine of the same set-up. The JSON records the updates done and what stopped
 them (`stopped_by`: `updates`, `stop_after` or `budget`).
 
 - Environment: `NavEnv` with walls seen, the aware encoding `(R, sin delta, cos delta,
@@ -32,8 +31,8 @@ Writes `experiments/results/ppo_default.csv` (learning curve), `ppo_default.png`
 controller on the same test worlds, with the compute each training used) and the
 policy `mlp_aware_ppo.npz`.
 
-Run: `nice -n 10 python experiments/ppo.py` (about 20 minutes of training on 2 CPU
-cores, then the evaluation); `--quick` for a smoke test.
+Run: `nice -n 10 python experiments/ppo.py --stop-after 960 --budget-min 0` (11 to 20
+minutes of training on 2 CPU cores, then the evaluation); `--quick` for a smoke test.
 """
 
 from __future__ import annotations
