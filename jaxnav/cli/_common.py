@@ -11,6 +11,7 @@ import contextlib
 import dataclasses
 import functools
 import math
+import shutil
 import sys
 from pathlib import Path
 
@@ -223,6 +224,37 @@ def check_sampling_memory(n: int, k: int, what: str, per_episode: int = 0) -> No
     The sampler draws in blocks and then joins them, so the workspaces exist twice for a moment.
     """
     check_memory(n * (2 * workspace_bytes(k) + per_episode), what, hint="take a smaller --n")
+
+
+# What a streamed evaluation keeps per episode (`jaxnav.runs._stream`): the queue order and,
+# while it is sorted, the float64 distances, the negated copy and argsort's result.
+STREAM_EPISODE_BYTES = 4 * 8
+# One chunk of workspaces and results in flight, and the summary's fields (a few copies of one).
+STREAM_CHUNK_BYTES = 64 * 2**20
+
+
+def check_stream_memory(n: int, k: int, what: str) -> None:
+    """Refuses a streamed evaluation of `n` episodes whose per-episode bookkeeping would not fit in memory."""
+    check_memory(n * STREAM_EPISODE_BYTES + STREAM_CHUNK_BYTES, what, hint="take a smaller --n")
+
+
+def stream_disk_bytes(n: int, k: int) -> int:
+    """Bytes a streamed evaluation writes at its largest: the sampled workspaces, the chunk files and episodes.npz."""
+    return n * (2 * workspace_bytes(k) + 2 * EPISODE_BYTES)
+
+
+def check_stream_disk(n: int, k: int, out: Path, what: str) -> None:
+    """Refuses a streamed evaluation whose files would not fit on the disk of `out` (which exists)."""
+    need = stream_disk_bytes(n, k)
+    try:
+        free = shutil.disk_usage(out).free
+    except OSError:
+        return
+    if need > free:
+        raise JaxnavError(
+            f"{what}: needs about {need / 1e9:,.1f} GB of disk in {out}, more than the {free / 1e9:,.1f} GB free; "
+            "take a smaller --n or another --out"
+        )
 
 
 def check_trajectory_memory(n: int, cfg: SimConfig, arm: bool, controllers: int = 1) -> None:

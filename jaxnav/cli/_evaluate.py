@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -22,19 +23,18 @@ from jaxnav.cli._common import (
     check_horizon_bound,
     check_params,
     check_sampling_memory,
+    check_stream_disk,
+    check_stream_memory,
     choose_steps,
     holds_outputs,
     info,
     make_controller,
-    make_out_dir,
     make_robot,
     open_results,
-    sample,
     scalar_fields,
     with_arm_hint,
 )
 from jaxnav.runs import _io as io
-from jaxnav.runs._evaluate import evaluate
 from jaxnav.sim._config import SimConfig
 from jaxnav.sim._workspace import WorkspaceConfig
 
@@ -145,39 +145,101 @@ def run(args) -> int:
         steps=args.steps,
         horizon_factor=args.horizon_factor,
     )
-    check_sampling_memory(args.n, wcfg.n_obstacles[1], f"--n {args.n:,}", per_episode=EPISODE_BYTES)
-    if args.distributed:  # before any other JAX call (loading --params included)
+    k = wcfg.n_obstacles[1]
+    if args.distributed:
+        check_sampling_memory(args.n, k, f"--n {args.n:,}", per_episode=EPISODE_BYTES)
         from jaxnav.runs import _distributed as distributed
 
-        if args.process_id in (None, 0):  # process 0 writes the files (None: the launcher decides)
+        # Before any other JAX call (loading --params included); process 0 writes the files
+        # (None: the launcher decides).
+        if args.process_id in (None, 0):
             io.probe_output(out_dir)
         distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+    else:
+        check_stream_memory(args.n, k, f"--n {args.n:,}")
     controller = make_controller(args.controller, eps_max=args.eps_max, params=args.params)
     robot = make_robot(args.robot, r1=args.r1, r_max=args.r_max, base=args.base)
     report = _Report.of(args)
     if args.distributed:  # process 0 holds the results folder; the others write nothing
         results = open_results(args, out_dir) if jax.process_index() == 0 else None
         return _run_distributed(args, report, controller, robot, cfg, wcfg, results)
-    results = open_results(args, out_dir)
-    ws = sample(args.n, robot, wcfg, seed=args.seed, shares=args.shares)
-    cfg = choose_steps(ws, cfg, steps=args.steps, horizon_factor=args.horizon_factor, quiet=args.quiet)
-    t0 = time.perf_counter()
-    progress = not args.quiet
-    if args.resume:
-        from jaxnav.runs._resume import evaluate_resumable
+    results = open_results(args, out_dir)  # the lock, before any sampling
+    check_stream_disk(args.n, k, results.path, f"--n {args.n:,}")
+    return _run_stream(args, report, controller, robot, cfg, wcfg, results)
 
-        run_dir = make_out_dir(out_dir) / "run"
-        done = len(list((run_dir / "chunks").glob("chunk_*.npz"))) if (run_dir / "chunks").is_dir() else 0
-        summary = evaluate_resumable(
-            ws, controller, cfg, robot, run_dir=run_dir, chunk_size=args.chunk_size, progress=progress
+
+# The chunk files and sampled workspaces of a run without --resume: kept while it runs (a
+# rerun of a killed run resumes from them), removed once its files are published. Not a
+# name that the results folder's clean-up removes (`_io.STAGE_PREFIX`, our `.tmp` files):
+# only the half-written files of a killed run inside it are.
+SCRATCH = ".jaxnav-stream"
+
+
+def _run_stream(args, report, controller, robot, cfg: SimConfig, wcfg: WorkspaceConfig, results) -> int:
+    """`evaluate` in one process: the workspaces and the results go to disk chunk by chunk (`StreamRun`).
+
+    `results` is the held `io.ResultsDir` of `--out`: the streamed episodes.npz and
+    summary.json are written into its stage and published with its run.json.
+    """
+    from jaxnav.runs._stream import StreamRun
+
+    run_dir = results.path / ("run" if args.resume else SCRATCH)
+    spec = _spec(args, controller, robot, cfg, wcfg)
+    try:
+        stream = StreamRun(
+            run_dir,
+            jax.random.key(args.seed),
+            args.n,
+            wcfg,
+            robot,
+            shares=args.shares,
+            spec=spec,
+            replace=not args.resume,
         )
-        info(args.quiet, f"resume: {done} finished chunk file{'s' * (done != 1)} found in {run_dir} were skipped")
-    else:
-        summary = evaluate(ws, controller, cfg, robot, chunk_size=args.chunk_size, progress=progress)
+    except JaxnavError as e:
+        raise with_arm_hint(e, robot) from None
+    cfg = choose_steps(stream.horizon, cfg, steps=args.steps, horizon_factor=args.horizon_factor, quiet=args.quiet)
+    t0 = time.perf_counter()
+    summary = stream.evaluate(controller, cfg, chunk_size=args.chunk_size, progress=not args.quiet)
+    if args.resume or stream.loaded:
+        chunks = f"{stream.loaded} finished chunk file{'s' * (stream.loaded != 1)}"
+        info(args.quiet, f"resume: {chunks} found in {run_dir} were loaded, not recomputed")
     elapsed = time.perf_counter() - t0
     how = f", {args.shares} shares" if args.shares > 1 else ""
-    report.write(results, summary, ws, cfg, wcfg, controller, robot, elapsed, how, shares=args.shares)
+    report.write(
+        results,
+        summary,
+        None,
+        cfg,
+        wcfg,
+        controller,
+        robot,
+        elapsed,
+        how,
+        shares=args.shares,
+        episodes=stream.write_episodes,
+    )
+    stream.remove(keep_chunks=args.resume)
     return 0
+
+
+def _spec(args, controller, robot, cfg: SimConfig, wcfg: WorkspaceConfig) -> dict:
+    """What a run directory's chunks depend on, as JSON, known before any sampling."""
+    spec = dict(
+        seed=args.seed,
+        n=args.n,
+        shares=args.shares,
+        controller=dict(name=args.controller, **scalar_fields(controller), params=str(args.params)),
+        robot=dict(name=args.robot, **scalar_fields(robot)),
+        steps=args.steps,
+        horizon_factor=args.horizon_factor,
+        sim=dataclasses.asdict(cfg.replace(steps=1)),
+        workspace=dataclasses.asdict(wcfg),
+        chunk_size=args.chunk_size,
+        devices=jax.local_device_count(),
+        dtype=io.run_info()["dtype"],
+    )
+    return json.loads(json.dumps(io.to_jsonable(spec)))
 
 
 def _run_distributed(args, report, controller, robot, cfg: SimConfig, wcfg: WorkspaceConfig, results) -> int:
@@ -253,8 +315,28 @@ class _Report:
         who = self.controller if self.robot == "point" else f"{self.controller} ({self.robot})"
         return f"{who} on {self.n:,} workspaces, seed {self.seed}, {cfg.steps:,} steps{how}"
 
-    def write(self, results, summary, ws, cfg, wcfg, controller, robot, elapsed, how="", *, shares=1, distributed=None):
-        """Publishes DIR/episodes.npz and DIR/summary.json as one unit (`results`) and prints the table."""
+    def write(
+        self,
+        results,
+        summary,
+        ws,
+        cfg,
+        wcfg,
+        controller,
+        robot,
+        elapsed,
+        how="",
+        *,
+        shares=1,
+        distributed=None,
+        episodes=None,
+    ):
+        """Publishes DIR/episodes.npz and DIR/summary.json as one unit (`results`) and prints the table.
+
+        `episodes`, if given, writes the staged episodes.npz itself (`StreamRun.write_episodes`,
+        called with its path in `results.stage` and `summary.episodes`); otherwise the
+        episodes and `ws` are saved from memory.
+        """
         settings = dict(
             command="evaluate",
             argv=self.argv,
@@ -277,8 +359,11 @@ class _Report:
             elapsed_s=round(elapsed, 3),
         )
         record = dict(summary.to_dict(), settings=settings, versions=io.run_info())
-        extra = {f"workspace_{k}": np.asarray(v) for k, v in ws._asdict().items()}
-        io.save_episodes(results.stage / "episodes.npz", summary.episodes, extra=extra)
+        if episodes is not None:
+            episodes(results.stage / "episodes.npz", summary.episodes)
+        else:
+            extra = {f"workspace_{k}": np.asarray(v) for k, v in ws._asdict().items()}
+            io.save_episodes(results.stage / "episodes.npz", summary.episodes, extra=extra)
         io.write_json(results.stage / "summary.json", record)
         results.publish()
         print(summary.table(self.title(cfg, how)))

@@ -19,6 +19,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from jaxnav._checks import check_count
+from jaxnav._errors import JaxnavError
 from jaxnav.sim._config import SimConfig
 from jaxnav.sim._integrate import BATCH_AXIS, batch_devices, batch_mesh, check_inputs, simulate, top_level_jit
 from jaxnav.sim._metrics import EPISODE_FIELDS, LYAPUNOV_TOL, Episodes, Summary, summarize
@@ -67,14 +68,23 @@ def _pad_chunk(host: list, lo: int, hi: int, size: int) -> tuple:
 
 
 class Progress:
-    """Prints one line per chunk to stderr: done, rate, estimated time left."""
+    """Prints one line per chunk to stderr: done, rate, estimated time left.
+
+    The rate counts the episodes computed in this process: chunks loaded from a
+    resumed run (`skipped`) are done but take no time, so they stay out of it.
+    """
 
     def __init__(self, label: str = "evaluate", stream=None):
         self.label, self.stream, self.t0 = label, stream or sys.stderr, time.perf_counter()
+        self.loaded = 0
+
+    def skipped(self, episodes: int) -> None:
+        """Counts `episodes` as done without being computed now (loaded from a finished chunk)."""
+        self.loaded += int(episodes)
 
     def __call__(self, done: int, total: int) -> None:
         dt = time.perf_counter() - self.t0
-        rate = done / dt if dt > 0 else float("nan")
+        rate = (done - self.loaded) / dt if dt > 0 else float("nan")
         eta = (total - done) / rate if rate > 0 else float("nan")
         print(
             f"{self.label}: {done:,}/{total:,} episodes ({100 * done / total:.0f}%), "
@@ -138,39 +148,31 @@ def evaluate_arrays(
     if isinstance(cfg, SimConfig):
         cfg = cfg.replace(save_every=0)  # no trajectory is kept, so its spacing must not matter
     check_inputs(ws, cfg, robot, controller)
-    chunk_size = CHUNK_SIZE if chunk_size is None else check_count(chunk_size, "chunk_size")
     b = ws.batch_size
-    n_dev = len(batch_devices(options))
-    # As many chunks as `chunk_size` needs, made equal: 20,000 episodes in chunks of at
-    # most 16,384 run as 2 x 10,000, not 16,384 + 3,616 padded to 16,384.
-    n_chunks = -(-b // int(chunk_size))
-    size = -(-b // n_chunks)
-    size = -(-size // n_dev) * n_dev
-    sharding = NamedSharding(batch_mesh(options), P(BATCH_AXIS)) if n_dev > 1 else None
-    kernel, opts = evaluation_kernel(options), options.for_call(size, nested=False)
-    if progress is True:
-        progress = Progress()
-    out = {k: [] for k in EPISODE_FIELDS}
     host = [np.asarray(leaf) for leaf in ws]
     order = run_order(host[0], host[1]) if length_aware else None
     if order is not None:
         host = [leaf[order] for leaf in host]
-    n_chunks = -(-b // size)
-    for i in range(n_chunks):
-        lo, hi = i * size, min(b, (i + 1) * size)
-        res = load_chunk(i, lo, hi) if load_chunk is not None else None
-        if res is None:
-            chunk = _pad_chunk(host, lo, hi, size)
-            if sharding is not None:
-                chunk = jax.device_put(chunk, sharding)
-            res = kernel(chunk, controller, cfg, robot, slots=SLOTS if length_aware else None, options=opts)
-            res = {k: np.asarray(v)[: hi - lo] for k, v in res.items()}
-            if on_chunk is not None:
-                on_chunk(i, lo, hi, res)
+    out = {k: [] for k in EPISODE_FIELDS}
+
+    def keep(i, lo, hi, res):
         for k in EPISODE_FIELDS:
             out[k].append(res[k])
-        if progress:
-            progress(hi, b)
+
+    run_queue(
+        lambda lo, hi: [leaf[lo:hi] for leaf in host],
+        b,
+        controller,
+        cfg,
+        robot,
+        chunk_size=chunk_size,
+        progress=progress,
+        on_chunk=on_chunk,
+        load_chunk=load_chunk,
+        on_result=keep,
+        length_aware=length_aware,
+        options=options,
+    )
     arrays = {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in out.items()}
     if order is not None and b:
         for k, v in arrays.items():
@@ -178,6 +180,96 @@ def evaluate_arrays(
             given[order] = v
             arrays[k] = given
     return arrays
+
+
+def chunk_rows(b: int, chunk_size: int | None = CHUNK_SIZE, options: KernelOptions | None = None) -> int:
+    """The rows of every compiled call of an evaluation of `b` episodes.
+
+    As many chunks as `chunk_size` needs, made equal: 20,000 episodes in chunks of at
+    most 16,384 run as 2 x 10,000, not 16,384 + 3,616 padded to 16,384; each is
+    rounded up to a multiple of the device count.
+
+    Args:
+        b: episodes in the whole evaluation, >= 1.
+        chunk_size: the most episodes per compiled call (None: `CHUNK_SIZE`).
+        options: the `KernelOptions` whose devices split each chunk.
+
+    Returns:
+        The chunk's row count; chunk `i` holds queue positions `i * rows` to
+        `min(b, (i + 1) * rows)`.
+    """
+    chunk_size = CHUNK_SIZE if chunk_size is None else check_count(chunk_size, "chunk_size")
+    n_dev = len(batch_devices(check_options(options)))
+    n_chunks = -(-b // int(chunk_size))
+    size = -(-b // n_chunks)
+    return -(-size // n_dev) * n_dev
+
+
+def run_queue(
+    rows,
+    b: int,
+    controller,
+    cfg: SimConfig,
+    robot,
+    *,
+    chunk_size: int | None = CHUNK_SIZE,
+    progress=None,
+    on_chunk=None,
+    load_chunk=None,
+    on_result=None,
+    length_aware: bool = True,
+    options: KernelOptions | None = None,
+) -> None:
+    """Runs `b` queued episodes chunk by chunk, fetching each chunk's workspaces only when it runs.
+
+    The chunk loop of `evaluate_arrays`, for callers that hold the workspaces
+    elsewhere (on disk, say): chunk `i` covers queue positions `lo:hi` (cut by
+    `chunk_rows`), is padded to the full row count by repeating its first row and
+    run by `evaluation_kernel`. Its results are handed to the callbacks and dropped,
+    so memory holds one chunk whatever `b` is.
+
+    Args:
+        rows: `(lo, hi) -> list` of the six workspace arrays (NumPy, `[hi - lo, ...]`)
+            of queue positions `lo:hi`, in the order they run.
+        b: episodes in the queue.
+        controller: the controller, as for `evaluate_arrays`.
+        cfg: a `SimConfig` (`save_every` 0), as for `evaluate_arrays`.
+        robot: a checked `Robot`.
+        chunk_size: the most episodes per compiled call (None: `CHUNK_SIZE`).
+        progress: None, True (a line per chunk on stderr) or a callable `(done, total)`.
+        on_chunk: optional `(index, lo, hi, arrays) -> None` called after each computed chunk.
+        load_chunk: optional `(index, lo, hi) -> arrays or None`: a chunk it returns is not computed.
+        on_result: optional `(index, lo, hi, arrays) -> None` called for every chunk, computed or loaded.
+        length_aware: run each chunk as a queue in `SLOTS` refilled lanes.
+        options: `KernelOptions` of the kernel.
+    """
+    options = check_options(options)
+    size = chunk_rows(b, chunk_size, options)
+    n_dev = len(batch_devices(options))
+    sharding = NamedSharding(batch_mesh(options), P(BATCH_AXIS)) if n_dev > 1 else None
+    kernel, opts = evaluation_kernel(options), options.for_call(size, nested=False)
+    if progress is True:
+        progress = Progress()
+    for i in range(-(-b // size)):
+        lo, hi = i * size, min(b, (i + 1) * size)
+        res = load_chunk(i, lo, hi) if load_chunk is not None else None
+        if res is None:
+            part = rows(lo, hi)
+            if part[0].shape[0] != hi - lo:
+                raise JaxnavError(f"run_queue: rows({lo}, {hi}) gave {part[0].shape[0]} rows")
+            chunk = _pad_chunk(part, 0, hi - lo, size)
+            if sharding is not None:
+                chunk = jax.device_put(chunk, sharding)
+            res = kernel(chunk, controller, cfg, robot, slots=SLOTS if length_aware else None, options=opts)
+            res = {k: np.asarray(v)[: hi - lo] for k, v in res.items()}
+            if on_chunk is not None:
+                on_chunk(i, lo, hi, res)
+        elif isinstance(progress, Progress):
+            progress.skipped(hi - lo)
+        if on_result is not None:
+            on_result(i, lo, hi, res)
+        if progress:
+            progress(hi, b)
 
 
 def run_order(start, target) -> np.ndarray:

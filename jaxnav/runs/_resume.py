@@ -29,13 +29,18 @@ def fingerprint(*trees) -> str:
     """SHA-256 over the structure, dtypes, shapes and bytes of pytrees (hex, 16 chars)."""
     h = hashlib.sha256()
     for tree in trees:
-        leaves, treedef = jax.tree.flatten(tree)
-        h.update(str(treedef).encode())
-        for leaf in leaves:
-            a = np.asarray(leaf)
-            h.update(f"{a.dtype}{a.shape}".encode())
-            h.update(np.ascontiguousarray(a).tobytes())
+        hash_tree(h, tree)
     return h.hexdigest()[:16]
+
+
+def hash_tree(h, tree) -> None:
+    """Feeds one pytree to the hash `h` as `fingerprint` does: its structure, then each leaf's dtype, shape, bytes."""
+    leaves, treedef = jax.tree.flatten(tree)
+    h.update(str(treedef).encode())
+    for leaf in leaves:
+        a = np.asarray(leaf)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
 
 
 def run_fingerprint(ws, controller, cfg, robot, chunk_size: int, options: KernelOptions = DEFAULT_OPTIONS) -> str:

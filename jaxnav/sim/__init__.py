@@ -54,6 +54,7 @@ from jaxnav.sim._status import (
 from jaxnav.sim._workspace import (
     Workspace as Workspace,
     WorkspaceConfig as WorkspaceConfig,
+    iter_workspaces as iter_workspaces,
     make_workspaces as make_workspaces,
     pad_obstacles as pad_obstacles,
     sample_shares as sample_shares,
@@ -91,6 +92,7 @@ __all__ = [
     "check_step_length",
     "final_episode",
     "horizon_steps",
+    "iter_workspaces",
     "largest_safe_dt",
     "make_workspaces",
     "observe",

@@ -455,30 +455,78 @@ def sample_workspaces(
     n = check_count(n, "n")
     c.check()
     robot = robot_keyword(robot, arm, "sample_workspaces")
+    blocks = list(_workspace_blocks(key, n, c, robot))
+    if len(blocks) == 1:
+        return blocks[0]
+    return Workspace(*(jnp.concatenate(leaves) for leaves in zip(*blocks)))
+
+
+def _workspace_blocks(key: jax.Array, n: int, c: WorkspaceConfig, robot):
+    """The blocks of `sample_workspaces(key, n, c, robot=robot)`, one `Workspace` of at most
+    `SAMPLE_BLOCK` rows at a time; raises on the first block with an undrawable workspace."""
     reach = None if robot is None else robot.reach()
     arm_t = None if reach is None else (reach.r1, reach.r_max, reach.base[0], reach.base[1])
-    blocks, n_bad = [], 0
+    dtype = jnp.zeros(()).dtype
     for j in range(-(-n // SAMPLE_BLOCK)):
         arrays, ok = _sample_block(jax.random.fold_in(key, j), c, arm_t)
         take = min(SAMPLE_BLOCK, n - j * SAMPLE_BLOCK)
-        n_bad += int((~ok[:take]).sum())
-        blocks.append([a[:take] for a in arrays])
+        n_bad = int((~ok[:take]).sum())
         if n_bad:
-            break
-    if n_bad:
-        raise JaxnavError(
-            f"sample_workspaces: {n_bad} workspaces could not be drawn after "
-            f"{c.max_rounds} rounds of {c.candidates} candidates; the request is too dense "
-            f"(fewer or smaller obstacles, a smaller gap or clearance, or a shorter min_start_target"
-            + (", or targets and starts that fit the arm's reach" if reach is not None else "")
-            + ")"
+            raise JaxnavError(
+                f"sample_workspaces: {n_bad} workspaces could not be drawn after "
+                f"{c.max_rounds} rounds of {c.candidates} candidates; the request is too dense "
+                f"(fewer or smaller obstacles, a smaller gap or clearance, or a shorter min_start_target"
+                + (", or targets and starts that fit the arm's reach" if reach is not None else "")
+                + ")"
+            )
+        start, target, centers, radii, mask = (a[:take] for a in arrays)
+        size = jnp.broadcast_to(jnp.asarray(c.size, dtype), (take, 2))
+        yield Workspace(
+            start.astype(dtype), target.astype(dtype), centers.astype(dtype), radii.astype(dtype), mask, size
         )
-    start, target, centers, radii, mask = (
-        jnp.concatenate(parts) if len(parts) > 1 else parts[0] for parts in zip(*blocks)
-    )
-    dtype = jnp.zeros(()).dtype
-    size = jnp.broadcast_to(jnp.asarray(c.size, dtype), (n, 2))
-    return Workspace(start.astype(dtype), target.astype(dtype), centers.astype(dtype), radii.astype(dtype), mask, size)
+
+
+def iter_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, shares: int = 1, robot=None):
+    """The workspaces of `sample_shares(key, n, config, shares=shares, robot=robot)`, block by block.
+
+    Each block is drawn only when the iteration reaches it, so a caller that keeps
+    what it needs of each block (a file on disk, a running maximum) draws any `n`
+    in the memory of one block. Concatenated, the blocks are bit for bit the
+    batch `sample_shares` returns (with `shares=1`, `sample_workspaces`).
+
+    Args:
+        key: a `jax.random.key` (or an int seed).
+        n: number of workspaces, >= 1.
+        config: a `WorkspaceConfig`, as for `sample_workspaces`.
+        shares: draw the `n` workspaces as `shares` equal parts, part `p` from
+            `fold_in(key, p)` (`shares` must divide `n`).
+        robot: a `jaxnav.Robot`, as for `sample_workspaces`.
+
+    Yields:
+        `Workspace` blocks of at most `SAMPLE_BLOCK` rows, in order.
+
+    Raises:
+        JaxnavError: for a malformed request (before the first block), or when a
+            block holds a workspace that could not be drawn (as `sample_workspaces`).
+    """
+    c = WorkspaceConfig() if config is None else config
+    if not isinstance(c, WorkspaceConfig):
+        raise JaxnavError(f"iter_workspaces: config must be a WorkspaceConfig, got {type(c).__name__}")
+    key = as_key(key)
+    n = check_count(n, "n")
+    c.check()
+    shares = check_count(shares, "shares")
+    if n % shares:
+        raise JaxnavError(f"shares: {shares} must be >= 1 and divide n = {n}")
+
+    def blocks():
+        if shares == 1:
+            yield from _workspace_blocks(key, n, c, robot)
+            return
+        for p in range(shares):
+            yield from _workspace_blocks(jax.random.fold_in(key, p), n // shares, c, robot)
+
+    return blocks()
 
 
 def validate_arm_params(r1, r_max, base) -> None:

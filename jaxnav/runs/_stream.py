@@ -1,0 +1,353 @@
+"""Streaming evaluation: any number of sampled episodes with the workspaces and results on disk.
+
+`StreamRun` gives the episodes, results and summary of
+`evaluate(sample_shares(key, n, ...), ...)` bit for bit, without holding the batch:
+
+1. The sampling pass draws the workspaces block by block (`iter_workspaces`) into one
+   `.npy` file per field under `run_dir/workspaces/` and keeps, per episode, only the
+   start-target distance `d0` that orders the queue; the slowest obstacle-free `t*`,
+   which sizes the horizon, is a running maximum.
+2. The evaluation cuts the queue exactly as `evaluate_arrays` does (the same global
+   order by `d0`, longest first, the same chunk rows and padding), reads each chunk's
+   workspaces from the files, runs it and writes its results as a chunk file of
+   `RunDir` (resumable: a rerun loads the chunks that exist and computes the rest).
+3. The summary is `summarize` on `ChunkedEpisodes`, which reads one field at a time
+   from the chunk files, in the given order; `write_episodes` streams `episodes.npz`
+   (the episode fields and the workspaces, as `save_episodes` writes them) member by
+   member.
+
+Resident memory is one chunk plus a few bytes per episode: the order (8 bytes) and
+`d0` (8 bytes, while sorting), and one field at a time (4 bytes) for the summary and the
+episodes file; the workspaces, about 150 bytes an episode, stay on disk. Because the
+chunks are the chunks of the in-memory run, every episode runs in the same queue
+position of the same compiled call, which is what makes the results identical to the
+last bit (XLA vectorises a chunk's lanes, and the positions past the last full vector
+are computed by other instructions).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import shutil
+import zipfile
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from jaxnav._errors import JaxnavError
+from jaxnav._files import atomic_write
+from jaxnav.runs._evaluate import CHUNK_SIZE, chunk_rows, run_queue
+from jaxnav.runs._io import read_json
+from jaxnav.runs._resume import RunDir, hash_tree
+from jaxnav.sim._config import SimConfig
+from jaxnav.sim._integrate import batch_devices, check_inputs
+from jaxnav.sim._metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
+from jaxnav.sim._options import check_options
+from jaxnav.sim._robots import check_robot
+from jaxnav.sim._workspace import Workspace, WorkspaceConfig, iter_workspaces
+
+WORKSPACES = "workspaces"
+
+
+class HorizonRows(NamedTuple):
+    """The start and target of the episode with the slowest obstacle-free `t*` (`[1, 2]` each).
+
+    What `horizon_steps` reads of a batch: its horizon is that of this one episode.
+    """
+
+    start: np.ndarray  # [1, 2]
+    target: np.ndarray  # [1, 2]
+
+
+class _NpyFile:
+    """A `.npy` file of `n` rows written block by block (the header first, as `np.save` writes it)."""
+
+    def __init__(self, path: Path, n: int):
+        self.path, self.n, self.rows, self.f = path, n, 0, None
+
+    def append(self, a: np.ndarray) -> None:
+        a = np.ascontiguousarray(a)
+        if self.f is None:
+            self.f = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+            header = {"descr": np.lib.format.dtype_to_descr(a.dtype), "fortran_order": False}
+            np.lib.format.write_array_header_1_0(self.f, {**header, "shape": (self.n, *a.shape[1:])})
+        self.f.write(a.tobytes())
+        self.rows += a.shape[0]
+
+    def close(self) -> None:
+        if self.f is not None:
+            self.f.close()
+        if self.rows != self.n:
+            raise JaxnavError(f"{self.path}: wrote {self.rows} rows, expected {self.n}")
+
+
+def _d0_host(start: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Start-target distances in float64, as `run_order` computes them."""
+    start, target = np.asarray(start, np.float64), np.asarray(target, np.float64)
+    return np.hypot(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])
+
+
+class StreamRun:
+    """The sampled workspaces of one streaming evaluation, on disk under `run_dir`.
+
+    Creating it runs the sampling pass (see the module docstring); `evaluate` then
+    runs the episodes chunk by chunk, `write_episodes` writes `episodes.npz` and
+    `remove` deletes the workspace files (and, unless kept, the chunk files).
+
+    Args:
+        run_dir: the run's directory: `workspaces/` (the sampled workspaces, rewritten
+            by every run), `manifest.json` and `chunks/` (`RunDir`).
+        key: the `jax.random.key` of the draw.
+        n: number of episodes, >= 1.
+        wcfg: the `WorkspaceConfig` of the draw.
+        robot: a `Robot` (None: the point mass).
+        shares: draw the episodes as `sample_shares(key, n, wcfg, shares=shares)` does.
+        spec: JSON-ready facts that determine the run (seed, options): a `run_dir`
+            whose manifest names another `spec` is refused before any sampling.
+        replace: a `run_dir` that holds another run (another `spec`, or chunks of
+            another fingerprint) is emptied instead of refused (a scratch directory).
+
+    Raises:
+        JaxnavError: for a malformed request, an undrawable workspace, or a `run_dir`
+            that holds another run.
+    """
+
+    def __init__(
+        self,
+        run_dir,
+        key,
+        n: int,
+        wcfg: WorkspaceConfig,
+        robot=None,
+        *,
+        shares: int = 1,
+        spec=None,
+        replace: bool = False,
+    ):
+        self.path = Path(run_dir)
+        self.robot = check_robot(robot)
+        self.spec, self.replace = spec, bool(replace)
+        manifest = self.path / "manifest.json"
+        if spec is not None and manifest.exists():
+            old = read_json(manifest).get("spec")
+            if old is not None and old != spec and self.replace:
+                shutil.rmtree(self.path)
+            elif old is not None and old != spec:
+                raise JaxnavError(
+                    f"{self.path}: holds the chunks of another run ({_spec_difference(old, spec)}); "
+                    "use another output directory or remove it"
+                )
+        blocks = iter_workspaces(key, n, wcfg, shares=shares, robot=self.robot)
+        self.n = int(n)
+        self.store = self.path / WORKSPACES
+        shutil.rmtree(self.store, ignore_errors=True)
+        self.store.mkdir(parents=True)
+        files = {name: _NpyFile(self.store / f"{name}.npy", self.n) for name in Workspace._fields}
+        d0 = np.empty(self.n, np.float64)
+        best_d, best = -math.inf, None
+        lo = 0
+        try:
+            for block in blocks:
+                host = [np.asarray(a) for a in block]
+                for name, a in zip(Workspace._fields, host):
+                    files[name].append(a)
+                m = host[0].shape[0]
+                d0[lo : lo + m] = _d0_host(host[0], host[1])
+                # `horizon_steps` takes the largest t* = d0 (d0 - rT) / (v0 rT) of d0 in the
+                # workspaces' dtype; t* rises with d0 (sampled starts lie outside the target,
+                # d0 > rT), and rounding keeps that order, so the farthest episode has it.
+                d = np.linalg.norm(host[1] - host[0], axis=-1)
+                j = int(np.argmax(d))
+                if d[j] > best_d:
+                    best_d, best = float(d[j]), HorizonRows(host[0][j : j + 1], host[1][j : j + 1])
+                lo += m
+        finally:
+            for f in files.values():
+                if f.f is not None:
+                    f.f.close()
+        for f in files.values():
+            f.close()
+        self.horizon = best
+        self.order = np.argsort(-d0, kind="stable")  # `run_order`: longest first
+        del d0
+        self.dtype = str(np.load(self.store / "start.npy", mmap_mode="r").dtype)
+
+    def rows(self, lo: int, hi: int) -> list:
+        """The six workspace arrays of queue positions `lo:hi` (episodes `order[lo:hi]`)."""
+        idx = self.order[lo:hi]
+        out = []
+        for name in Workspace._fields:
+            mm = np.load(self.store / f"{name}.npy", mmap_mode="r")
+            out.append(np.asarray(mm[idx]))
+            del mm  # unmapped: the pages read stay out of the resident set
+        return out
+
+    def workspaces(self, lo: int = 0, hi: int | None = None) -> Workspace:
+        """Episodes `lo:hi` in the given order, as NumPy arrays (for checks and small runs)."""
+        hi = self.n if hi is None else hi
+        return Workspace(
+            *(np.load(self.store / f"{name}.npy", mmap_mode="r")[lo:hi].copy() for name in Workspace._fields)
+        )
+
+    def fingerprint(self, controller, cfg: SimConfig, chunk_size: int, options=None) -> str:
+        """`run_fingerprint` of this run, with the workspaces read from their files (not held)."""
+        h = hashlib.sha256()
+        files = [np.load(self.store / f"{name}.npy", mmap_mode="r") for name in Workspace._fields]
+        treedef = jax.tree.flatten(tuple(np.zeros(1) for _ in Workspace._fields))[1]
+        h.update(str(treedef).encode())
+        for mm in files:
+            h.update(f"{mm.dtype}{mm.shape}".encode())
+            step = max(1, (1 << 24) // max(1, mm.itemsize * int(np.prod(mm.shape[1:]))))
+            for lo in range(0, self.n, step):
+                h.update(np.ascontiguousarray(mm[lo : lo + step]).tobytes())
+        del files
+        n_dev = len(batch_devices(check_options(options)))
+        for tree in (controller, cfg, self.robot, int(chunk_size), n_dev, "d0-order"):
+            hash_tree(h, tree)
+        return h.hexdigest()[:16]
+
+    def evaluate(
+        self,
+        controller,
+        cfg: SimConfig,
+        *,
+        chunk_size: int = CHUNK_SIZE,
+        progress=None,
+        lyapunov_tol: float = LYAPUNOV_TOL,
+        options=None,
+    ) -> Summary:
+        """Runs every episode, chunk by chunk, into `run_dir/chunks`; loads the chunks already there.
+
+        Args:
+            controller: the controller, as for `evaluate`.
+            cfg: a `SimConfig`, as for `evaluate` (its `steps` chosen from `horizon`).
+            chunk_size: the most episodes per compiled call, as for `evaluate`.
+            progress: None, True or a callable `(done, total)`, as for `evaluate`.
+            lyapunov_tol: the tolerance of the Lyapunov check, as for `evaluate`.
+            options: `KernelOptions` of the kernel, as for `evaluate`.
+
+        Returns:
+            The `Summary` of `evaluate` on the same episodes; its `episodes` is a
+            `ChunkedEpisodes` that reads the fields from the chunk files. `loaded`
+            then counts the chunks taken from files rather than computed.
+        """
+        options = check_options(options)
+        if isinstance(cfg, SimConfig):
+            cfg = cfg.replace(save_every=0)
+        check_inputs(Workspace(*self.rows(0, min(self.n, 1))), cfg, self.robot, controller)
+        chunk_size = CHUNK_SIZE if chunk_size is None else chunk_size
+        fp = self.fingerprint(controller, cfg, chunk_size, options)
+        meta = {"episodes": self.n, "chunk_size": int(chunk_size), "spec": self.spec}
+        manifest = self.path / "manifest.json"
+        if self.replace and manifest.exists() and read_json(manifest).get("fingerprint") != fp:
+            shutil.rmtree(self.path / "chunks", ignore_errors=True)
+            manifest.unlink()
+        run = RunDir(self.path, fp, meta)
+        self.loaded = 0
+
+        def load(i, lo, hi):
+            res = run.load(i, lo, hi)
+            self.loaded += res is not None
+            return res
+
+        def rows(lo, hi):
+            part = self.rows(lo, hi)
+            check_inputs(Workspace(*part), cfg, self.robot, controller)
+            return part
+
+        size = chunk_rows(self.n, chunk_size, options)
+        run_queue(
+            rows,
+            self.n,
+            controller,
+            cfg,
+            self.robot,
+            chunk_size=chunk_size,
+            progress=progress,
+            on_chunk=run.save,
+            load_chunk=load,
+            options=options,
+        )
+        episodes = ChunkedEpisodes(run, self.order, size, float(cfg.target_radius))
+        return summarize(episodes, lyapunov_tol)
+
+    def write_episodes(self, path, episodes: ChunkedEpisodes) -> Path:
+        """Writes `episodes.npz` as `save_episodes(path, episodes, extra=workspaces)` does, one member at a time.
+
+        The members are the eleven `Episodes` fields, then `workspace_<field>` for
+        the six workspace arrays (copied from their files), each a `.npy` in an
+        uncompressed (ZIP64) archive, as `np.savez` writes them; written atomically.
+        """
+
+        def write(f):
+            with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
+                for name in Episodes._fields:
+                    with zf.open(f"{name}.npy", "w", force_zip64=True) as m:
+                        np.lib.format.write_array(m, episodes.field(name))
+                for name in Workspace._fields:
+                    with zf.open(f"workspace_{name}.npy", "w", force_zip64=True) as m:
+                        with open(self.store / f"{name}.npy", "rb") as src:
+                            shutil.copyfileobj(src, m, 1 << 22)
+
+        return atomic_write(path, write)
+
+    def remove(self, keep_chunks: bool) -> None:
+        """Deletes the workspace files; and the whole run directory unless `keep_chunks`."""
+        shutil.rmtree(self.store if keep_chunks else self.path, ignore_errors=True)
+
+
+def _spec_difference(old: dict, new: dict) -> str:
+    """The first setting in which two specs differ, for the refusal."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        for k in sorted(set(old) | set(new)):
+            if old.get(k) != new.get(k):
+                return f"{k} {old.get(k)!r}, this run {new.get(k)!r}"
+    return "other settings"
+
+
+class ChunkedEpisodes:
+    """The `Episodes` of a streamed run, read one field at a time from its chunk files.
+
+    Each attribute access (`episodes.status`, `episodes.time_ratio`, ...) reads every
+    chunk file and returns the `[B]` array in the given order; the two ratios and the
+    infinite clearance are computed per chunk by `Episodes.from_arrays`, element by
+    element, so they equal those of the whole batch. Nothing is cached: memory holds
+    the fields a caller keeps.
+
+    Args:
+        run: the `RunDir` whose chunk files hold the results (rows in queue order).
+        order: `[B]` queue order, `order[j]` the episode at queue position `j`.
+        rows: the rows of each chunk (`chunk_rows`).
+        target_radius: the target radius the ratios use.
+    """
+
+    _fields = Episodes._fields
+
+    def __init__(self, run: RunDir, order: np.ndarray, rows: int, target_radius: float):
+        self._run, self._order, self._rows, self._rt = run, order, int(rows), float(target_radius)
+
+    def __getattr__(self, name: str):
+        if name in Episodes._fields:
+            return self.field(name)
+        raise AttributeError(name)
+
+    def __len__(self) -> int:
+        return int(self._order.size)
+
+    def field(self, name: str) -> np.ndarray:
+        """The `[B]` array of one `Episodes` field, in the given order."""
+        b = self._order.size
+        out = None
+        for i in range(-(-b // self._rows)):
+            lo, hi = i * self._rows, min(b, (i + 1) * self._rows)
+            arrays = self._run.load(i, lo, hi)
+            if arrays is None:
+                raise JaxnavError(f"{self._run.path}: chunk {i} is missing or damaged; rerun to recompute it")
+            v = getattr(Episodes.from_arrays(arrays, self._rt), name)
+            if out is None:
+                out = np.empty(b, v.dtype)
+            out[self._order[lo:hi]] = v
+        return out
