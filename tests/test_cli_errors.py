@@ -36,8 +36,8 @@ SECONDS = 1.0
 WORK = [
     ("jaxnav.cli._common", "sample_workspaces"),
     ("jaxnav.cli._common", "sample_shares"),
-    ("jaxnav.cli._evaluate", "sample"),
-    ("jaxnav.cli._evaluate", "evaluate"),
+    ("jaxnav.runs._stream", "StreamRun"),
+    ("jaxnav.runs._stream", "iter_workspaces"),
     ("jaxnav.cli._plot", "sample"),
     ("jaxnav.cli._plot", "rollout"),
     ("jaxnav.cli._finetune", "evaluate"),
@@ -252,7 +252,7 @@ class TestMemoryUpFront:
 
     def test_evaluate_n(self, capsys, no_work, eight_gb, tmp_path):
         line = refused(
-            ["evaluate", "--n", "100000000", "--out", tmp_path / "o"], capsys, "--n 100,000,000: needs about"
+            ["evaluate", "--n", "1000000000", "--out", tmp_path / "o"], capsys, "--n 1,000,000,000: needs about"
         )
         assert "GB of memory, more than the 8.0 GB available" in line
         assert not (tmp_path / "o").exists()

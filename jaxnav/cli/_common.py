@@ -226,9 +226,9 @@ def check_sampling_memory(n: int, k: int, what: str, per_episode: int = 0) -> No
     check_memory(n * (2 * workspace_bytes(k) + per_episode), what, hint="take a smaller --n")
 
 
-# What a streamed evaluation keeps per episode (`jaxnav.runs._stream`): the queue order and,
-# while it is sorted, the float64 distances, the negated copy and argsort's result.
-STREAM_EPISODE_BYTES = 4 * 8
+# What a streamed evaluation keeps per episode at its largest (`jaxnav.runs._stream`): while
+# the queue is sorted, the float64 distances, argsort's int64 result and its scratch.
+STREAM_EPISODE_BYTES = 3 * 8
 # One chunk of workspaces and results in flight, and the summary's fields (a few copies of one).
 STREAM_CHUNK_BYTES = 64 * 2**20
 

@@ -16,9 +16,10 @@
    (the episode fields and the workspaces, as `save_episodes` writes them) member by
    member.
 
-Resident memory is one chunk plus a few bytes per episode: the order (8 bytes) and
-`d0` (8 bytes, while sorting), and one field at a time (4 bytes) for the summary and the
-episodes file; the workspaces, about 150 bytes an episode, stay on disk. Because the
+Resident memory is one chunk plus a few bytes per episode: while the queue is sorted,
+`d0` and the sort's result (8 bytes each), then the order (4 bytes) and one or two
+fields at a time (4 bytes each) for the summary and the episodes file; the workspaces,
+about 150 bytes an episode, stay on disk. Because the
 chunks are the chunks of the in-memory run, every episode runs in the same queue
 position of the same compiled call, which is what makes the results identical to the
 last bit (XLA vectorises a chunk's lanes, and the positions past the last full vector
@@ -171,8 +172,12 @@ class StreamRun:
         for f in files.values():
             f.close()
         self.horizon = best
-        self.order = np.argsort(-d0, kind="stable")  # `run_order`: longest first
+        np.negative(d0, out=d0)
+        order = np.argsort(d0, kind="stable")  # `run_order`: longest first
         del d0
+        # Queue positions as int32 where they fit: 4 bytes an episode for the rest of the run.
+        self.order = order.astype(np.int32) if self.n < 2**31 else order
+        del order
         self.dtype = str(np.load(self.store / "start.npy", mmap_mode="r").dtype)
 
     def rows(self, lo: int, hi: int) -> list:

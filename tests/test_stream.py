@@ -1,0 +1,224 @@
+"""Streaming evaluation (`jaxnav.runs._stream`, `jaxnav evaluate`): the same episodes, results and
+summary as the in-memory `evaluate`, resumable after SIGKILL, and memory flat in `n`.
+
+Chunk sizes are chosen so that chunks are not a multiple of the vector width: the last
+queue positions of a chunk are computed by other instructions than the rest, so equality
+to the last bit holds only if every episode runs in the same position as in memory.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav.cli import _main as cli
+from jaxnav.runs import _io as io
+from jaxnav.runs._resume import run_fingerprint
+from jaxnav.runs._stream import StreamRun
+from jaxnav.sim._config import horizon_steps
+from jaxnav.sim._robots import check_robot
+from jaxnav.sim._workspace import SAMPLE_BLOCK, iter_workspaces
+
+HELPERS = Path(__file__).parent / "helpers"
+ROOT = Path(__file__).parents[1]
+WCFG = jaxnav.WorkspaceConfig(n_obstacles=(3, 7))
+
+
+def _env(**extra):
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)
+    # The subprocesses import this checkout's jaxnav, whatever is installed.
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
+    env.update(extra)
+    return env
+
+
+def _assert_same_npz(a, b):
+    a, b = io.load_npz(a), io.load_npz(b)
+    assert list(a) == list(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_iter_workspaces_concatenates_to_sample_shares():
+    n = SAMPLE_BLOCK + 5
+    blocks = list(iter_workspaces(jax.random.key(1), n, WCFG))
+    assert [b.batch_size for b in blocks] == [SAMPLE_BLOCK, 5]
+    ws = jaxnav.sample_workspaces(jax.random.key(1), n, WCFG)
+    for name in jaxnav.Workspace._fields:
+        got = np.concatenate([np.asarray(getattr(b, name)) for b in blocks])
+        np.testing.assert_array_equal(got, np.asarray(getattr(ws, name)), err_msg=name)
+    shared = list(iter_workspaces(jax.random.key(1), 10, WCFG, shares=2))
+    ref = jaxnav.sample_shares(jax.random.key(1), 10, WCFG, shares=2)
+    np.testing.assert_array_equal(np.concatenate([np.asarray(b.centers) for b in shared]), np.asarray(ref.centers))
+    with pytest.raises(jaxnav.JaxnavError, match="divide"):
+        iter_workspaces(jax.random.key(1), 10, WCFG, shares=3)
+
+
+@pytest.mark.parametrize("shares", [1, 2])
+def test_stream_equals_in_memory(tmp_path, shares):
+    n, chunk = 300, 64  # 5 chunks of 60 rows, not a multiple of 8
+    key = jax.random.key(5)
+    ctl, cfg0 = jaxnav.TeacherController(), jaxnav.SimConfig(save_every=0)
+    run = StreamRun(tmp_path / "run", key, n, WCFG, shares=shares)
+    ws = jaxnav.sample_shares(key, n, WCFG, shares=shares)
+    # The horizon from the running maximum is the horizon of the whole batch.
+    assert horizon_steps(run.horizon, cfg0, factor=2.0) == horizon_steps(ws, cfg0, factor=2.0)
+    cfg = cfg0.replace(steps=horizon_steps(ws, cfg0, factor=2.0))
+    for name, a in run.workspaces()._asdict().items():
+        np.testing.assert_array_equal(a, np.asarray(getattr(ws, name)), err_msg=name)
+    assert run.fingerprint(ctl, cfg, chunk) == run_fingerprint(ws, ctl, cfg, check_robot(None), chunk)
+
+    got = run.evaluate(ctl, cfg, chunk_size=chunk)
+    assert len(list((tmp_path / "run" / "chunks").glob("chunk_*.npz"))) == 5 and run.loaded == 0
+    ref = jaxnav.evaluate(ws, ctl, cfg, chunk_size=chunk)
+    assert got.to_dict() == ref.to_dict()
+    for name in jaxnav.Episodes._fields:
+        np.testing.assert_array_equal(got.episodes.field(name), getattr(ref.episodes, name), err_msg=name)
+
+    run.write_episodes(tmp_path / "episodes.npz", got.episodes)
+    extra = {f"workspace_{k}": np.asarray(v) for k, v in ws._asdict().items()}
+    io.save_episodes(tmp_path / "ref.npz", ref.episodes, extra=extra)
+    _assert_same_npz(tmp_path / "episodes.npz", tmp_path / "ref.npz")
+
+    # A second run loads every chunk and gives the same summary.
+    again = StreamRun(tmp_path / "run", key, n, WCFG, shares=shares)
+    assert again.evaluate(ctl, cfg, chunk_size=chunk).to_dict() == ref.to_dict() and again.loaded == 5
+    again.remove(keep_chunks=True)
+    assert not (tmp_path / "run" / "workspaces").exists() and (tmp_path / "run" / "chunks").is_dir()
+    again.remove(keep_chunks=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_stream_refuses_another_run_before_sampling(tmp_path, monkeypatch):
+    key, spec = jax.random.key(0), {"seed": 0}
+    run = StreamRun(tmp_path, key, 8, WCFG, spec=spec)
+    run.evaluate(jaxnav.TeacherController(), jaxnav.SimConfig(steps=64), chunk_size=8)
+    import jaxnav.runs._stream as stream
+
+    monkeypatch.setattr(stream, "iter_workspaces", lambda *a, **k: pytest.fail("sampled before refusing"))
+    with pytest.raises(jaxnav.JaxnavError, match="another run .*seed 0, this run 1"):
+        StreamRun(tmp_path, key, 8, WCFG, spec={"seed": 1})
+    monkeypatch.undo()
+    # A scratch directory (replace=True) is emptied instead.
+    StreamRun(tmp_path, key, 8, WCFG, spec={"seed": 1}, replace=True)
+    assert not (tmp_path / "manifest.json").exists()
+
+
+def _cli(argv, capsys):
+    try:
+        code = cli.main([str(a) for a in argv])
+    except SystemExit as e:
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+EVAL = ["evaluate", "--n", "90", "--chunk-size", "20", "--obstacles", "3:7", "--seed", "2", "--horizon-factor", "2"]
+
+
+def test_cli_evaluate_equals_in_memory_evaluate(tmp_path, capsys):
+    code, _, err = _cli([*EVAL, "--out", tmp_path / "o"], capsys)
+    assert code == 0, err
+    assert "episodes/s" in err and "s left" in err  # progress with the rate and the time left
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["episodes.npz", "summary.json"]  # scratch removed
+    ws = jaxnav.sample_workspaces(jax.random.key(2), 90, WCFG)
+    cfg0 = jaxnav.SimConfig(save_every=0)
+    cfg = cfg0.replace(steps=horizon_steps(ws, cfg0, factor=2.0))
+    ref = jaxnav.evaluate(ws, jaxnav.TeacherController(), cfg, chunk_size=20)
+    record = io.read_json(tmp_path / "o" / "summary.json")
+    assert {k: record[k] for k in ref.to_dict()} == json.loads(json.dumps(io.to_jsonable(ref.to_dict())))
+    episodes = io.load_episodes(tmp_path / "o" / "episodes.npz")
+    for name in jaxnav.Episodes._fields:
+        np.testing.assert_array_equal(getattr(episodes, name), getattr(ref.episodes, name), err_msg=name)
+
+    code, _, err = _cli([*EVAL, "-q", "--out", tmp_path / "q"], capsys)
+    assert code == 0 and err == ""  # --quiet: no progress
+
+
+def test_cli_evaluate_refuses_a_full_disk(tmp_path, capsys, monkeypatch):
+    import shutil as shutil_module
+
+    from jaxnav.cli import _common
+
+    usage = shutil_module.disk_usage(tmp_path)
+    monkeypatch.setattr(_common.shutil, "disk_usage", lambda p: usage._replace(free=10**6))
+    code, out, err = _cli(["evaluate", "--n", "100000", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and out == "" and len(err.splitlines()) == 1, err
+    assert "GB of disk" in err and "--n 100,000" in err
+
+
+def test_cli_sigkill_then_rerun_is_bit_identical(tmp_path):
+    argv = [*EVAL[:2], "200", *EVAL[3:], "-q"]  # 10 chunks of 20
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, str(HELPERS / "stream_eval.py"), *argv, "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=_env(JAXNAV_TEST_STALL_AT="3"),
+    )
+    chunks = out / ".jaxnav-stream" / "chunks"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if chunks.is_dir() and len(list(chunks.glob("chunk_*.npz"))) >= 3:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = {f.name: f.stat().st_mtime_ns for f in chunks.glob("chunk_*.npz")}
+    assert len(before) == 3 and not (out / "summary.json").exists()
+
+    rerun = subprocess.run(
+        [sys.executable, "-m", "jaxnav", *argv[:-1], "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=300,
+    )
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    assert "resume: 3 finished chunk files" in rerun.stderr
+    assert not (out / ".jaxnav-stream").exists()
+
+    # The uninterrupted run: the in-memory evaluation of the same episodes.
+    ws = jaxnav.sample_workspaces(jax.random.key(2), 200, WCFG)
+    cfg0 = jaxnav.SimConfig(save_every=0)
+    cfg = cfg0.replace(steps=horizon_steps(ws, cfg0, factor=2.0))
+    ref = jaxnav.evaluate(ws, jaxnav.TeacherController(), cfg, chunk_size=20)
+    record = io.read_json(out / "summary.json")
+    assert {k: record[k] for k in ref.to_dict()} == json.loads(json.dumps(io.to_jsonable(ref.to_dict())))
+    extra = {f"workspace_{k}": np.asarray(v) for k, v in ws._asdict().items()}
+    io.save_episodes(tmp_path / "ref.npz", ref.episodes, extra=extra)
+    _assert_same_npz(out / "episodes.npz", tmp_path / "ref.npz")
+
+
+def _peak_rss(argv) -> int:
+    """Peak resident set of `python -m jaxnav ARGV` in a subprocess, bytes."""
+    argv = [str(a) for a in argv]
+    proc = subprocess.Popen([sys.executable, "-m", "jaxnav", *argv], env=_env(), stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    return usage.ru_maxrss * 1024  # KiB on Linux
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss in KiB is Linux's")
+def test_memory_is_flat_in_n(tmp_path):
+    # Short horizons: the episodes time out fast; what grows with n is what is kept per episode.
+    argv = ["evaluate", "--steps", "32", "-q", "--chunk-size", "4096"]
+    small = _peak_rss([*argv, "--n", "20000", "--out", tmp_path / "small"])
+    large = _peak_rss([*argv, "--n", "200000", "--out", tmp_path / "large"])
+    # In memory the 180,000 more episodes took about 0.64 KB each (115 MB); streamed, about
+    # 24 bytes (4 MB). The rest of the difference is the allocators' pools, which fill over
+    # the first dozens of sampled blocks (about 60 MB here) and then stay.
+    assert large - small < 100 * 2**20, (small, large)
