@@ -13,6 +13,7 @@ nav:
   - Home: index.md
   - Design and conventions: design.md
   - Results: results.md
+  - Evaluation and its files: evaluate.md
   - Deviations from the paper: deviations.md
   - Where the rules fail: navigation.md
   - Hard-world suites: suites.md

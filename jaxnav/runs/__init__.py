@@ -1,5 +1,5 @@
-"""Monte Carlo runs built on the simulator: chunked and length-aware evaluation, resumable and
-multi-process runs, parameter sweeps, the named hard-world suites and result files.
+"""Monte Carlo runs built on the simulator: chunked and length-aware evaluation, streamed,
+resumable and multi-process runs, parameter sweeps, the named hard-world suites and result files.
 """
 
 from jaxnav.runs._distributed import (
@@ -13,9 +13,11 @@ from jaxnav.runs._distributed import (
 from jaxnav.runs._evaluate import (
     CHUNK_SIZE as CHUNK_SIZE,
     Progress as Progress,
+    chunk_rows as chunk_rows,
     evaluate as evaluate,
     evaluate_arrays as evaluate_arrays,
     run_order as run_order,
+    run_queue as run_queue,
 )
 from jaxnav.runs._io import (
     ResultFile as ResultFile,
@@ -26,6 +28,7 @@ from jaxnav.runs._io import (
     save_episodes as save_episodes,
 )
 from jaxnav.runs._resume import RunDir as RunDir, evaluate_resumable as evaluate_resumable
+from jaxnav.runs._stream import ChunkedEpisodes as ChunkedEpisodes, StreamRun as StreamRun
 from jaxnav.runs._suites import (
     SUITES as SUITES,
     SignTest as SignTest,
@@ -48,6 +51,7 @@ from jaxnav.sim._metrics import EPISODE_FIELDS as EPISODE_FIELDS
 
 __all__ = [
     "CHUNK_SIZE",
+    "ChunkedEpisodes",
     "EPISODE_FIELDS",
     "Progress",
     "ResultFile",
@@ -55,11 +59,13 @@ __all__ = [
     "RunDir",
     "SUITES",
     "SignTest",
+    "StreamRun",
     "Suite",
     "SuiteResult",
     "SweepResult",
     "allgather",
     "check_grid",
+    "chunk_rows",
     "evaluate",
     "evaluate_arrays",
     "evaluate_distributed",
@@ -75,6 +81,7 @@ __all__ = [
     "read_run",
     "run_info",
     "run_order",
+    "run_queue",
     "sample_suite",
     "save_episodes",
     "set_cpu_devices",

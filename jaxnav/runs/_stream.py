@@ -19,7 +19,7 @@
 Resident memory is one chunk plus a few bytes per episode: while the queue is sorted,
 `d0` and the sort's result (8 bytes each), then the order (4 bytes) and one or two
 fields at a time (4 bytes each) for the summary and the episodes file; the workspaces,
-about 150 bytes an episode, stay on disk. Because the
+about 130 bytes an episode at 8 obstacle slots, stay on disk. Because the
 chunks are the chunks of the in-memory run, every episode runs in the same queue
 position of the same compiled call, which is what makes the results identical to the
 last bit (XLA vectorises a chunk's lanes, and the positions past the last full vector
