@@ -198,17 +198,21 @@ class StreamRun:
         )
 
     def fingerprint(self, controller, cfg: SimConfig, chunk_size: int, options=None) -> str:
-        """`run_fingerprint` of this run, with the workspaces read from their files (not held)."""
+        """`run_fingerprint` of this run, with the workspaces read from their files (not held).
+
+        The files are read in blocks rather than mapped: mapped pages, once read, would
+        count in the resident set until unmapped, all of the workspaces at the end.
+        """
         h = hashlib.sha256()
-        files = [np.load(self.store / f"{name}.npy", mmap_mode="r") for name in Workspace._fields]
         treedef = jax.tree.flatten(tuple(np.zeros(1) for _ in Workspace._fields))[1]
         h.update(str(treedef).encode())
-        for mm in files:
-            h.update(f"{mm.dtype}{mm.shape}".encode())
-            step = max(1, (1 << 24) // max(1, mm.itemsize * int(np.prod(mm.shape[1:]))))
-            for lo in range(0, self.n, step):
-                h.update(np.ascontiguousarray(mm[lo : lo + step]).tobytes())
-        del files
+        for name in Workspace._fields:
+            with open(self.store / f"{name}.npy", "rb") as f:
+                np.lib.format.read_magic(f)
+                shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                h.update(f"{dtype}{shape}".encode())
+                while block := f.read(1 << 24):
+                    h.update(block)
         n_dev = len(batch_devices(check_options(options)))
         for tree in (controller, cfg, self.robot, int(chunk_size), n_dev, "d0-order"):
             hash_tree(h, tree)
