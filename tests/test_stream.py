@@ -131,7 +131,9 @@ def test_cli_evaluate_equals_in_memory_evaluate(tmp_path, capsys):
     code, _, err = _cli([*EVAL, "--out", tmp_path / "o"], capsys)
     assert code == 0, err
     assert "episodes/s" in err and "s left" in err  # progress with the rate and the time left
-    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["episodes.npz", "summary.json"]  # scratch removed
+    # Published as one unit with its manifest; the scratch folder, stage and lock are gone.
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["episodes.npz", "run.json", "summary.json"]
+    assert sorted(io.read_run(tmp_path / "o")["files"]) == ["episodes.npz", "summary.json"]  # hashes checked
     ws = jaxnav.sample_workspaces(jax.random.key(2), 90, WCFG)
     cfg0 = jaxnav.SimConfig(save_every=0)
     cfg = cfg0.replace(steps=horizon_steps(ws, cfg0, factor=2.0))
@@ -156,6 +158,37 @@ def test_cli_evaluate_refuses_a_full_disk(tmp_path, capsys, monkeypatch):
     code, out, err = _cli(["evaluate", "--n", "100000", "--out", tmp_path / "o"], capsys)
     assert code == 2 and out == "" and len(err.splitlines()) == 1, err
     assert "GB of disk" in err and "--n 100,000" in err
+    assert list((tmp_path / "o").iterdir()) == []  # nothing sampled, staged or published; the lock released
+
+
+def test_cli_evaluate_takes_the_lock_before_sampling(tmp_path, capsys, monkeypatch):
+    import jaxnav.runs._stream as stream
+
+    out = tmp_path / "o"
+    monkeypatch.setattr(stream, "iter_workspaces", lambda *a, **k: pytest.fail("sampled before the lock"))
+    with io.ResultsDir(out):  # another writer holds the folder
+        code, _, err = _cli([*EVAL, "--out", out], capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "another jaxnav run is writing there" in err, err
+    assert not (out / ".jaxnav-stream").exists()
+
+
+def test_the_clean_up_keeps_the_scratch_folder_and_removes_its_half_written_files(tmp_path, capsys):
+    """A killed run's scratch folder is state (a rerun resumes from it); only our `.tmp` files in it go."""
+    argv = [*EVAL, "-q", "--out", tmp_path / "o"]
+    scratch = tmp_path / "o" / ".jaxnav-stream"
+    assert not io._STAGE.match(scratch.name) and not io._TMP.match(scratch.name)
+    chunks = scratch / "chunks"
+    chunks.mkdir(parents=True)
+    (chunks / ".chunk_00003.npz.abcd1234.tmp").write_bytes(b"PK half a chunk")
+    (chunks / "chunk_00003.npz").write_bytes(b"a chunk of that run")
+    io.write_json(scratch / "manifest.json", {"spec": {"seed": -1}})
+    with io.ResultsDir(tmp_path / "o"):
+        pass  # the clean-up on entry, under the lock
+    assert sorted(p.name for p in chunks.iterdir()) == ["chunk_00003.npz"] and (scratch / "manifest.json").exists()
+    code, _, err = _cli(argv, capsys)  # the scratch of another run (another spec): replaced, then removed
+    assert code == 0, err
+    assert not scratch.exists()
+    io.read_run(tmp_path / "o")
 
 
 def test_cli_sigkill_then_rerun_is_bit_identical(tmp_path):
@@ -189,6 +222,7 @@ def test_cli_sigkill_then_rerun_is_bit_identical(tmp_path):
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert "resume: 3 finished chunk files" in rerun.stderr
     assert not (out / ".jaxnav-stream").exists()
+    assert sorted(io.read_run(out)["files"]) == ["episodes.npz", "summary.json"]
 
     # The uninterrupted run: the in-memory evaluation of the same episodes.
     ws = jaxnav.sample_workspaces(jax.random.key(2), 200, WCFG)

@@ -243,8 +243,17 @@ def stream_disk_bytes(n: int, k: int) -> int:
     return n * (2 * workspace_bytes(k) + 2 * EPISODE_BYTES)
 
 
-def check_stream_disk(n: int, k: int, out: Path, what: str) -> None:
-    """Refuses a streamed evaluation whose files would not fit on the disk of `out` (which exists)."""
+def _gb(nbytes: int) -> str:
+    """A size in GB, to one decimal, or to two significant digits below 0.1 GB."""
+    return f"{nbytes / 1e9:,.1f}" if nbytes >= 1e8 else f"{nbytes / 1e9:.2g}"
+
+
+def check_stream_disk(n: int, k: int, out: Path, what: str, flag: str = "--out") -> None:
+    """Refuses a streamed evaluation whose files would not fit on the disk of `out` (which exists).
+
+    The refusal reads as the one of a write that ran out of room (`io.ResultsDir`), with
+    the estimate: nothing has been computed or published.
+    """
     need = stream_disk_bytes(n, k)
     try:
         free = shutil.disk_usage(out).free
@@ -252,8 +261,8 @@ def check_stream_disk(n: int, k: int, out: Path, what: str) -> None:
         return
     if need > free:
         raise JaxnavError(
-            f"{what}: needs about {need / 1e9:,.1f} GB of disk in {out}, more than the {free / 1e9:,.1f} GB free; "
-            "take a smaller --n or another --out"
+            f"{flag} {out}: cannot write the results (No space left on device): {what} needs about "
+            f"{_gb(need)} GB of disk, more than the {_gb(free)} GB free; take a smaller --n or another --out"
         )
 
 

@@ -39,7 +39,7 @@ import jax
 import numpy as np
 
 from jaxnav._errors import JaxnavError
-from jaxnav._files import atomic_write
+from jaxnav.runs import _io as io
 from jaxnav.runs._evaluate import CHUNK_SIZE, chunk_rows, run_queue
 from jaxnav.runs._io import read_json
 from jaxnav.runs._resume import RunDir, hash_tree
@@ -301,7 +301,7 @@ class StreamRun:
                         with open(self.store / f"{name}.npy", "rb") as src:
                             shutil.copyfileobj(src, m, 1 << 22)
 
-        return atomic_write(path, write)
+        return io.atomic_write(path, write)
 
     def remove(self, keep_chunks: bool) -> None:
         """Deletes the workspace files; and the whole run directory unless `keep_chunks`."""
