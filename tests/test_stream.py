@@ -115,6 +115,21 @@ def test_stream_refuses_another_run_before_sampling(tmp_path, monkeypatch):
     assert not (tmp_path / "manifest.json").exists()
 
 
+def test_stream_returns_freed_memory_after_each_phase(tmp_path, monkeypatch):
+    import jaxnav.runs._stream as stream
+
+    calls = []
+    monkeypatch.setattr(stream, "_malloc_trim", lambda: lambda pad: calls.append(pad))
+    run = StreamRun(tmp_path, jax.random.key(0), 40, WCFG)
+    assert calls == [0]  # after the sampling pass
+    summary = run.evaluate(jaxnav.TeacherController(), jaxnav.SimConfig(steps=16), chunk_size=16)
+    assert len(calls) == 1 + 3 + 1  # and after each of the 3 chunks computed, and the summary
+    run.write_episodes(tmp_path / "e.npz", summary.episodes)
+    assert len(calls) == 5 + len(jaxnav.Episodes._fields)
+    monkeypatch.setattr(stream, "_malloc_trim", lambda: None)  # a C library without malloc_trim
+    stream.release_freed_memory()
+
+
 def _cli(argv, capsys):
     try:
         code = cli.main([str(a) for a in argv])
@@ -252,7 +267,7 @@ def test_memory_is_flat_in_n(tmp_path):
     argv = ["evaluate", "--steps", "32", "-q", "--chunk-size", "4096"]
     small = _peak_rss([*argv, "--n", "20000", "--out", tmp_path / "small"])
     large = _peak_rss([*argv, "--n", "200000", "--out", tmp_path / "large"])
-    # In memory the 180,000 more episodes take about 0.64 KB each (115 MB); streamed, about
-    # 90 bytes (16 MB, docs/evaluate.md). The rest of the difference is the allocators' pools,
+    # In memory the 180,000 more episodes take about 0.64 KB each (115 MB); streamed, at most
+    # about 30 bytes (5 MB, docs/evaluate.md). The rest of the difference is the allocators' pools,
     # which fill over the first dozens of sampled blocks (about 60 MB here) and then stay.
     assert large - small < 100 * 2**20, (small, large)

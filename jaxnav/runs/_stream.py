@@ -28,6 +28,8 @@ are computed by other instructions).
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import hashlib
 import math
 import shutil
@@ -83,6 +85,30 @@ class _NpyFile:
             self.f.close()
         if self.rows != self.n:
             raise JaxnavError(f"{self.path}: wrote {self.rows} rows, expected {self.n}")
+
+
+@functools.cache
+def _malloc_trim():
+    """glibc's `malloc_trim`, or None where the C library has none (musl, macOS, Windows)."""
+    try:
+        return getattr(ctypes.CDLL(None), "malloc_trim", None)
+    except (OSError, TypeError):
+        return None
+
+
+def release_freed_memory() -> None:
+    """Hands the heap memory freed since the last call back to the system, where glibc can.
+
+    The phases of a streamed run (the sampling blocks, each chunk, the summary's and
+    the episodes file's fields) free arrays of a few to a few tens of MB, below
+    glibc's threshold for unmapping them at once; freed, they stay in the resident
+    set beside the next phase's arrays, so that the peak grows with `n`. Called after
+    the sampling pass, after each computed chunk, after the summary and after each
+    field written: about one call per chunk, each well under a millisecond.
+    """
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def _d0_host(start: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -171,6 +197,7 @@ class StreamRun:
                     f.f.close()
         for f in files.values():
             f.close()
+        release_freed_memory()  # the blocks' arrays, before the sort and the chunks
         self.horizon = best
         np.negative(d0, out=d0)
         order = np.argsort(d0, kind="stable")  # `run_order`: longest first
@@ -257,6 +284,10 @@ class StreamRun:
         run = RunDir(self.path, fp, meta)
         self.loaded = 0
 
+        def save(i, lo, hi, arrays):
+            run.save(i, lo, hi, arrays)
+            release_freed_memory()
+
         def load(i, lo, hi):
             res = run.load(i, lo, hi)
             self.loaded += res is not None
@@ -276,12 +307,14 @@ class StreamRun:
             self.robot,
             chunk_size=chunk_size,
             progress=progress,
-            on_chunk=run.save,
+            on_chunk=save,
             load_chunk=load,
             options=options,
         )
         episodes = ChunkedEpisodes(run, self.order, size, float(cfg.target_radius))
-        return summarize(episodes, lyapunov_tol)
+        summary = summarize(episodes, lyapunov_tol)
+        release_freed_memory()  # the fields the summary read
+        return summary
 
     def write_episodes(self, path, episodes: ChunkedEpisodes) -> Path:
         """Writes `episodes.npz` as `save_episodes(path, episodes, extra=workspaces)` does, one member at a time.
@@ -296,6 +329,7 @@ class StreamRun:
                 for name in Episodes._fields:
                     with zf.open(f"{name}.npy", "w", force_zip64=True) as m:
                         np.lib.format.write_array(m, episodes.field(name))
+                    release_freed_memory()
                 for name in Workspace._fields:
                     with zf.open(f"workspace_{name}.npy", "w", force_zip64=True) as m:
                         with open(self.store / f"{name}.npy", "rb") as src:
