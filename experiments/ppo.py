@@ -6,8 +6,9 @@ vmapped over `--seeds` seeds (each seed its own `--envs` environments); the scri
 calls it until `--updates` updates are done or `--budget-min` minutes have passed,
 printing a progress line after each call. `--stop-after N` stops after `N` updates
 while the learning rate still decays over `--updates`: the committed run is
-`--stop-after 960 --budget-min 0`, the same bits on any machine of the same set-up. The JSON records the updates done and what stopped
-them (`stopped_by`: `updates`, `stop_after` or `budget`).
+`--stop-after 960 --budget-min 0`, the same bits on any machine of the same set-up.
+The JSON records the updates done and what stopped them (`stopped_by`: `updates`,
+`stop_after` or `budget`).
 
 - Environment: `NavEnv` with walls seen, the aware encoding `(R, sin delta, cos delta,
   d)`, target radius `--target-radius`, over `--pool-per-suite` *train*-split worlds of
