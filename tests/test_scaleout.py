@@ -1,5 +1,6 @@
 """Resumable runs, sharding over forced host devices, and two processes on localhost."""
 
+import json
 import os
 import signal
 import socket
@@ -115,6 +116,15 @@ def test_resume_in_process_and_mismatch_refused(tmp_path):
     _same(s3.episodes._asdict(), ref.episodes._asdict())
     with pytest.raises(jaxnav.JaxnavError, match="another run"):
         evaluate_resumable(ws, jaxnav.TeacherController(eps_max=1.0), cfg, run_dir=tmp_path, chunk_size=8)
+    # A refusal names the recorded facts that changed (refused before any work).
+    with pytest.raises(jaxnav.JaxnavError, match=r"another run .*differs in chunk_size 8 -> 12\)"):
+        evaluate_resumable(ws, jaxnav.TeacherController(), cfg, run_dir=tmp_path, chunk_size=12)
+    manifest = tmp_path / "manifest.json"
+    record = json.loads(manifest.read_text())
+    n_dev = record["devices"]
+    manifest.write_text(json.dumps({**record, "fingerprint": "0" * 16, "devices": n_dev + 3}))
+    with pytest.raises(jaxnav.JaxnavError, match=rf"differs in devices {n_dev + 3} -> {n_dev}\)"):
+        evaluate_resumable(ws, jaxnav.TeacherController(), cfg, run_dir=tmp_path, chunk_size=8)
 
 
 def test_four_host_devices_equal_one(tmp_path):

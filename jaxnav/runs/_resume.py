@@ -72,10 +72,15 @@ class RunDir:
             stale.unlink(missing_ok=True)
         manifest = self.path / "manifest.json"
         if manifest.exists():
-            old = read_json(manifest).get("fingerprint")
+            stored = read_json(manifest)
+            old = stored.get("fingerprint")
             if old != fp:
+                # Name the recorded facts that changed (the device count, the chunk size, ...),
+                # so a refusal says why, not only that the fingerprints differ.
+                changed = [f"{k} {stored[k]} -> {v}" for k, v in (meta or {}).items() if k in stored and stored[k] != v]
+                why = f"; this run differs in {', '.join(changed)}" if changed else ""
                 raise JaxnavError(
-                    f"{self.path}: holds the chunks of another run (fingerprint {old}, this run {fp}); "
+                    f"{self.path}: holds the chunks of another run (fingerprint {old}, this run {fp}{why}); "
                     "use another output directory or remove it"
                 )
         else:
@@ -142,7 +147,8 @@ def evaluate_resumable(
     robot = check_robot(robot)
     options = check_options(options)
     fp = run_fingerprint(ws, controller, cfg, robot, chunk_size, options)
-    run = RunDir(run_dir, fp, {"episodes": ws.batch_size, "chunk_size": int(chunk_size)})
+    meta = {"episodes": ws.batch_size, "chunk_size": int(chunk_size), "devices": len(batch_devices(options))}
+    run = RunDir(run_dir, fp, meta)
     arrays = evaluate_arrays(
         ws,
         controller,

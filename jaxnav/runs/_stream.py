@@ -276,7 +276,12 @@ class StreamRun:
         check_inputs(Workspace(*self.rows(0, min(self.n, 1))), cfg, self.robot, controller)
         chunk_size = CHUNK_SIZE if chunk_size is None else chunk_size
         fp = self.fingerprint(controller, cfg, chunk_size, options)
-        meta = {"episodes": self.n, "chunk_size": int(chunk_size), "spec": self.spec}
+        meta = {
+            "episodes": self.n,
+            "chunk_size": int(chunk_size),
+            "devices": len(batch_devices(options)),
+            "spec": self.spec,
+        }
         manifest = self.path / "manifest.json"
         if self.replace and manifest.exists() and read_json(manifest).get("fingerprint") != fp:
             shutil.rmtree(self.path / "chunks", ignore_errors=True)
