@@ -246,12 +246,14 @@ def _straight_step_ws(offset: float, radius: float = 1.0):
 def test_rollout_detects_a_step_over_an_obstacle():
     ws, cfg, p1 = _straight_step_ws(0.0)
     assert np.linalg.norm(p1 - np.array([2.0, 12.5])) > 2 * (1.0 + RT)  # the step is longer than the disk
-    out = jaxnav.rollout(ws, jaxnav.StraightController(), cfg)
+    with pytest.warns(UserWarning, match="can cross a whole obstacle"):  # such a dt is what this test needs
+        out = jaxnav.rollout(ws, jaxnav.StraightController(), cfg)
     assert int(out.status[0]) == S.COLLIDED
     assert float(out.time[0]) == pytest.approx(4.0)
     # Beside it, the episode runs on.
     ws, cfg, _ = _straight_step_ws(1.0 + RT + 0.01)
-    assert int(jaxnav.rollout(ws, jaxnav.StraightController(), cfg).status[0]) == S.TIMEOUT
+    with pytest.warns(UserWarning, match="can cross a whole obstacle"):
+        assert int(jaxnav.rollout(ws, jaxnav.StraightController(), cfg).status[0]) == S.TIMEOUT
 
 
 def test_straight_statuses_do_not_depend_on_dt():
