@@ -26,7 +26,7 @@ def _umask() -> int:
     return mask
 
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
     """Makes a rename in `directory` durable; a no-op where directories cannot be opened."""
     with contextlib.suppress(OSError):
         fd = os.open(directory, os.O_RDONLY)
@@ -68,7 +68,7 @@ def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    _fsync_dir(directory)
+    fsync_dir(directory)
     return path
 
 

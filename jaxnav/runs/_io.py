@@ -49,7 +49,7 @@ import jax
 import numpy as np
 
 from jaxnav._errors import JaxnavError
-from jaxnav._files import atomic_write as atomic_write, save_figure as save_figure
+from jaxnav._files import atomic_write as atomic_write, fsync_dir, save_figure as save_figure
 from jaxnav.sim._metrics import Episodes
 
 
@@ -318,15 +318,6 @@ def sha256_file(path) -> str:
     return h.hexdigest()
 
 
-def _fsync_dir(directory: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 class _Lock:
     """An exclusive lock on `path` for one writer; refuses a second at once.
 
@@ -452,19 +443,19 @@ def _install(directory: Path, stage: Path) -> None:
     new = _manifest_files(stage / MANIFEST)
     replaces = _manifest_files(stage / _REPLACES)
     (directory / MANIFEST).unlink(missing_ok=True)
-    _fsync_dir(directory)
+    fsync_dir(directory)
     for rel in new:
         src = stage / rel
         if src.exists():  # not moved yet
             (directory / rel).parent.mkdir(parents=True, exist_ok=True)
             os.replace(src, directory / rel)
-            _fsync_dir((directory / rel).parent)
+            fsync_dir((directory / rel).parent)
     for rel in replaces:
         if rel not in new:  # a file of the replaced run that this one does not have
             with contextlib.suppress(OSError):
                 (directory / rel).unlink()
     os.replace(stage / MANIFEST, directory / MANIFEST)
-    _fsync_dir(directory)
+    fsync_dir(directory)
     shutil.rmtree(stage, ignore_errors=True)
 
 
