@@ -245,6 +245,13 @@ def segment_disk_clearance2(ox, oy, sx, sy, lo=0.0, hi=1.0):
     return (ox * ox + oy * oy) + tau * (2.0 * b + tau * sq)
 
 
+# Obstacles per swept-collision reduction. As for `NEAREST_CHUNK` in `geometry`, XLA's CPU
+# reduction loop vectorises over the batch only while it unrolls the loop over the obstacles;
+# this loop body is larger, and at 16 slots per chunk the 32-obstacle teacher rollout ran at
+# 8.8 M robot-steps/s against 18.8 at 8 slots (the end-of-step test alone: 21.9).
+SWEPT_CHUNK = 8
+
+
 def _step_status(robot, y1, k1, aux: Aux, pos0, d0, scene: Scene, target_radius):
     """Status of a step from `pos0` to the new state, with swept checks, and its ending fraction.
 
@@ -310,9 +317,12 @@ def _step_status(robot, y1, k1, aux: Aux, pos0, d0, scene: Scene, target_radius)
     offset = scene.offset
     if offset is None:
         offset = clearance_offset(scene.radii, scene.mask, scene.robot_radius)
-    ox, oy = scene.centers[:, 0] - p1x, scene.centers[:, 1] - p1y  # as in `geometry`, which XLA shares
-    dist2 = segment_disk_clearance2(ox, oy, sx, sy, 1.0 - jnp.where(reached, lam, 1.0), 1.0)
-    hit = jnp.any((offset > 0) & (dist2 < offset * offset))  # masked slots have offset -FAR
+    lo = 1.0 - jnp.where(reached, lam, 1.0)
+    hit = jnp.zeros((), bool)
+    for s0 in range(0, scene.centers.shape[0], SWEPT_CHUNK):
+        c, off = scene.centers[s0 : s0 + SWEPT_CHUNK], offset[s0 : s0 + SWEPT_CHUNK]
+        dist2 = segment_disk_clearance2(c[:, 0] - p1x, c[:, 1] - p1y, sx, sy, lo, 1.0)
+        hit = hit | jnp.any((off > 0) & (dist2 < off * off))  # masked slots have offset -FAR
     collided = hit | (~reached & (aux.R < 0))
     # The box test at the cut end (the step's end unless the target cut it).
     ex = jnp.where(reached, pos0[0] + lam * sx, p1x)
