@@ -66,8 +66,12 @@ def test_iter_workspaces_concatenates_to_sample_shares():
 
 
 @pytest.mark.parametrize("shares", [1, 2])
-def test_stream_equals_in_memory(tmp_path, shares):
+def test_stream_equals_in_memory(tmp_path, shares, monkeypatch):
     n, chunk = 300, 64  # 5 chunks of 60 rows, not a multiple of 8
+    import jaxnav.runs._stream as stream
+
+    # With shares, each chunk's rows are read in four mappings of the files (16, 16, 16, 12 rows).
+    monkeypatch.setattr(stream, "ROWS_PER_MAP", 16 if shares == 2 else stream.ROWS_PER_MAP)
     key = jax.random.key(5)
     ctl, cfg0 = jaxnav.TeacherController(), jaxnav.SimConfig(save_every=0)
     run = StreamRun(tmp_path / "run", key, n, WCFG, shares=shares)

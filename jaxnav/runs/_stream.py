@@ -19,7 +19,8 @@
 Resident memory is one chunk plus a few bytes per episode: while the queue is sorted,
 `d0` and the sort's result (8 bytes each), then the order (4 bytes) and one or two
 fields at a time (4 bytes each) for the summary and the episodes file; the workspaces,
-about 130 bytes an episode at 8 obstacle slots, stay on disk. Because the
+about 130 bytes an episode at 8 obstacle slots, stay on disk, and a chunk's rows, scattered
+over the files, are read through mappings of `ROWS_PER_MAP` rows. Because the
 chunks are the chunks of the in-memory run, every episode runs in the same queue
 position of the same compiled call, which is what makes the results identical to the
 last bit (XLA vectorises a chunk's lanes, and the positions past the last full vector
@@ -53,6 +54,10 @@ from jaxnav.sim._robots import check_robot
 from jaxnav.sim._workspace import Workspace, WorkspaceConfig, iter_workspaces
 
 WORKSPACES = "workspaces"
+# Workspace rows read per mapping of a file (`StreamRun.rows`, one file at a time): at
+# most this many mapped 4 KB pages (16 MB) in the resident set at once. Remapping costs
+# page faults: about 32 ms per 16,384-row chunk here, against 16 ms mapped once and 79 ms at 1024.
+ROWS_PER_MAP = 4096
 
 
 class HorizonRows(NamedTuple):
@@ -208,13 +213,22 @@ class StreamRun:
         self.dtype = str(np.load(self.store / "start.npy", mmap_mode="r").dtype)
 
     def rows(self, lo: int, hi: int) -> list:
-        """The six workspace arrays of queue positions `lo:hi` (episodes `order[lo:hi]`)."""
+        """The six workspace arrays of queue positions `lo:hi` (episodes `order[lo:hi]`).
+
+        A chunk's episodes lie scattered over the files (the queue is ordered by
+        `d0`), so nearly every row read maps its own page while the file is mapped:
+        the files are mapped afresh for every `ROWS_PER_MAP` rows, which bounds the
+        mapped pages in the resident set by that many per file whatever `n` is.
+        """
         idx = self.order[lo:hi]
         out = []
         for name in Workspace._fields:
-            mm = np.load(self.store / f"{name}.npy", mmap_mode="r")
-            out.append(np.asarray(mm[idx]))
-            del mm  # unmapped: the pages read stay out of the resident set
+            parts = []
+            for s in range(0, idx.size, ROWS_PER_MAP):
+                mm = np.load(self.store / f"{name}.npy", mmap_mode="r")
+                parts.append(np.asarray(mm[idx[s : s + ROWS_PER_MAP]]))
+                del mm  # unmapped: the pages read leave the resident set
+            out.append(np.concatenate(parts) if len(parts) > 1 else parts[0])
         return out
 
     def workspaces(self, lo: int = 0, hi: int | None = None) -> Workspace:
