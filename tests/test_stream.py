@@ -65,13 +65,29 @@ def test_iter_workspaces_concatenates_to_sample_shares():
         iter_workspaces(jax.random.key(1), 10, WCFG, shares=3)
 
 
-@pytest.mark.parametrize("shares", [1, 2])
-def test_stream_equals_in_memory(tmp_path, shares, monkeypatch):
-    n, chunk = 300, 64  # 5 chunks of 60 rows, not a multiple of 8
-    import jaxnav.runs._stream as stream
+def test_read_rows_equals_indexing_and_refuses_a_truncated_file(tmp_path):
+    from jaxnav.runs._stream import _NpyFile, _read_rows
 
-    # With shares, each chunk's rows are read in four mappings of the files (16, 16, 16, 12 rows).
-    monkeypatch.setattr(stream, "ROWS_PER_MAP", 16 if shares == 2 else stream.ROWS_PER_MAP)
+    arrays = {"c": np.arange(700 * 3 * 2, dtype=np.float32).reshape(700, 3, 2), "m": np.arange(700) % 3 == 0}
+    idx = np.array([699, 0, 5, 5, 123, 1, 698])  # unsorted, with a repeat and both ends
+    for name, a in arrays.items():
+        f = _NpyFile(tmp_path / f"{name}.npy", 700)
+        f.append(a[:300])
+        f.append(a[300:])
+        f.close()
+        got = _read_rows(tmp_path / f"{name}.npy", idx)
+        np.testing.assert_array_equal(got, a[idx])
+        assert got.dtype == a.dtype and got.flags.writeable
+        assert _read_rows(tmp_path / f"{name}.npy", idx[:0]).shape == (0, *a.shape[1:])
+    path = tmp_path / "c.npy"
+    path.write_bytes(path.read_bytes()[:-8])
+    with pytest.raises(jaxnav.JaxnavError, match="truncated"):
+        _read_rows(path, idx)
+
+
+@pytest.mark.parametrize("shares", [1, 2])
+def test_stream_equals_in_memory(tmp_path, shares):
+    n, chunk = 300, 64  # 5 chunks of 60 rows, not a multiple of 8
     key = jax.random.key(5)
     ctl, cfg0 = jaxnav.TeacherController(), jaxnav.SimConfig(save_every=0)
     run = StreamRun(tmp_path / "run", key, n, WCFG, shares=shares)

@@ -20,7 +20,7 @@ Resident memory is one chunk plus a few bytes per episode: while the queue is so
 `d0` and the sort's result (8 bytes each), then the order (4 bytes) and one or two
 fields at a time (4 bytes each) for the summary and the episodes file; the workspaces,
 about 130 bytes an episode at 8 obstacle slots, stay on disk, and a chunk's rows, scattered
-over the files, are read through mappings of `ROWS_PER_MAP` rows. Because the
+over the files, are read row by row (`_read_rows`), not mapped. Because the
 chunks are the chunks of the in-memory run, every episode runs in the same queue
 position of the same compiled call, which is what makes the results identical to the
 last bit (XLA vectorises a chunk's lanes, and the positions past the last full vector
@@ -33,6 +33,7 @@ import ctypes
 import functools
 import hashlib
 import math
+import os
 import shutil
 import zipfile
 from pathlib import Path
@@ -54,10 +55,6 @@ from jaxnav.sim._robots import check_robot
 from jaxnav.sim._workspace import Workspace, WorkspaceConfig, iter_workspaces
 
 WORKSPACES = "workspaces"
-# Workspace rows read per mapping of a file (`StreamRun.rows`, one file at a time): at
-# most this many mapped 4 KB pages (16 MB) in the resident set at once. Remapping costs
-# page faults: about 32 ms per 16,384-row chunk here, against 16 ms mapped once and 79 ms at 1024.
-ROWS_PER_MAP = 4096
 
 
 class HorizonRows(NamedTuple):
@@ -114,6 +111,34 @@ def release_freed_memory() -> None:
     trim = _malloc_trim()
     if trim is not None:
         trim(0)
+
+
+def _read_rows(path: Path, idx: np.ndarray) -> np.ndarray:
+    """Rows `idx` of a `.npy` file, each read by its own `pread`.
+
+    A chunk's episodes lie scattered over the files (the queue is ordered by `d0`).
+    Read through a memory map, every row faults in its page and the kernel's
+    fault-around maps the pages near it, all of which count in the resident set while
+    the file is mapped: 4,096 rows of a 192 MB file mapped 140 MB. Reading rows one
+    by one maps nothing, at about 2 microseconds a row.
+
+    Args:
+        path: a `.npy` file written by `_NpyFile`.
+        idx: `[m]` row indices.
+
+    Returns:
+        `[m, ...]` the rows, a new array.
+    """
+    with open(path, "rb") as f:
+        version = np.lib.format.read_magic(f)
+        header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = header(f)
+        row = dtype.itemsize * math.prod(shape[1:])
+        start, fd = f.tell(), f.fileno()
+        buf = b"".join([os.pread(fd, row, start + i * row) for i in np.asarray(idx, np.int64).tolist()])
+    if len(buf) != row * len(idx):
+        raise JaxnavError(f"{path}: truncated; rerun to sample the workspaces again")
+    return np.frombuffer(buf, dtype).reshape(len(idx), *shape[1:]).copy()
 
 
 def _d0_host(start: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -213,23 +238,9 @@ class StreamRun:
         self.dtype = str(np.load(self.store / "start.npy", mmap_mode="r").dtype)
 
     def rows(self, lo: int, hi: int) -> list:
-        """The six workspace arrays of queue positions `lo:hi` (episodes `order[lo:hi]`).
-
-        A chunk's episodes lie scattered over the files (the queue is ordered by
-        `d0`), so nearly every row read maps its own page while the file is mapped:
-        the files are mapped afresh for every `ROWS_PER_MAP` rows, which bounds the
-        mapped pages in the resident set by that many per file whatever `n` is.
-        """
+        """The six workspace arrays of queue positions `lo:hi` (episodes `order[lo:hi]`)."""
         idx = self.order[lo:hi]
-        out = []
-        for name in Workspace._fields:
-            parts = []
-            for s in range(0, idx.size, ROWS_PER_MAP):
-                mm = np.load(self.store / f"{name}.npy", mmap_mode="r")
-                parts.append(np.asarray(mm[idx[s : s + ROWS_PER_MAP]]))
-                del mm  # unmapped: the pages read leave the resident set
-            out.append(np.concatenate(parts) if len(parts) > 1 else parts[0])
-        return out
+        return [_read_rows(self.store / f"{name}.npy", idx) for name in Workspace._fields]
 
     def workspaces(self, lo: int = 0, hi: int | None = None) -> Workspace:
         """Episodes `lo:hi` in the given order, as NumPy arrays (for checks and small runs)."""
