@@ -7,9 +7,10 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 import jaxnav
-from jaxnav.sim._metrics import Episodes, summarize
+from jaxnav.sim._metrics import Episodes, _median, streamed_median, summarize, summarize_blocks
 
 S = jaxnav.Status
 Z95 = 1.959963984540054
@@ -174,3 +175,93 @@ def test_summary_table_mentions_every_rate():
     text = s.table("demo")
     for word in ("success", "collision", "out_of_bounds", "timeout", "numerical", "lyapunov"):
         assert word in text
+
+
+# The out-of-core statistics of streamed runs: equal to the in-memory ones to the bit.
+
+_floats = st.sampled_from([np.float16, np.float32, np.float64]).flatmap(
+    lambda dt: st.tuples(
+        st.just(dt),
+        st.lists(
+            st.one_of(
+                st.floats(width=8 * np.dtype(dt).itemsize, allow_nan=True, allow_infinity=True),
+                st.sampled_from([0.0, -0.0, 1.5, -2.0]),  # ties
+            ),
+            max_size=60,
+        ),
+    )
+)
+
+
+def _same_float(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or (a == b and math.copysign(1, a) == math.copysign(1, b))
+
+
+def _split(x, cuts):
+    cuts = sorted({c % (x.size + 1) for c in cuts})
+    return np.split(x, cuts)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_floats, st.lists(st.integers(0, 1000), max_size=4))
+def test_streamed_median_equals_median(data, cuts):
+    dt, values = data
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = np.array(values, np.float64).astype(dt)
+        ref = _median(x)
+        got = streamed_median(lambda: iter(_split(x, cuts)))
+    assert _same_float(got, ref), (x, got, ref)
+
+
+@pytest.mark.parametrize(
+    "x",
+    [
+        np.zeros(0, np.float32),  # empty
+        np.array([np.nan, np.inf, -np.inf], np.float32),  # nothing finite
+        np.array([3.0], np.float32),
+        np.array([1.0, 2.0], np.float32),  # even: the mean of the two middle values
+        np.array([5.0, 1.0, np.nan, 2.0], np.float32),  # odd once the NaN is left out
+        np.full(7, 0.25, np.float32),  # all equal
+        np.array([1.0, 1.0 + 2**-23, 1.0 + 2**-22, 1.0 + 3 * 2**-23], np.float32),  # one ulp apart
+        np.array([3e38, 3.2e38], np.float32),  # the float32 sum of the middle values overflows
+        np.array([-1e-45, 1e-45, -2.0, 7.0], np.float32),  # subnormals of both signs
+        np.random.default_rng(0).standard_normal(10_001),  # float64: four passes
+    ],
+)
+def test_streamed_median_cases(x):
+    with np.errstate(over="ignore"):
+        ref = _median(x)
+        got = streamed_median(lambda: iter(np.array_split(x, 3)))
+    assert _same_float(got, ref), (got, ref)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(st.sampled_from([int(s) for s in S]), min_size=0, max_size=40),
+    st.integers(0, 2**32 - 1),
+    st.lists(st.integers(0, 1000), max_size=4),
+)
+def test_summarize_blocks_equals_summarize(status, seed, cuts):
+    rng = np.random.default_rng(seed)
+    b = len(status)
+    arrays = {
+        name: np.round(rng.standard_normal(b) * 4, int(rng.integers(0, 3))).astype(np.float32)
+        for name in ("time", "path_length", "min_clearance", "final_distance", "max_abs_eps", "d0")
+    }
+    arrays["max_lyapunov_rise"] = rng.choice([-1e-3, 1e-7, 1e-6, 1e-5], b).astype(np.float32)
+    arrays["t_star"] = rng.choice([0.0, 2.0, 3.5], b).astype(np.float32)
+    arrays["min_clearance"][rng.random(b) < 0.2] = 2e9  # no obstacle: infinite clearance
+    arrays["final_distance"][rng.random(b) < 0.1] = np.nan
+    ep = Episodes.from_arrays({"status": np.asarray(status, np.int32), **arrays}, 1.0)
+    ref = summarize(ep)
+
+    def blocks():
+        for part in _split(np.arange(b), cuts):
+            yield Episodes(*(v[part] for v in ep))
+
+    got = summarize_blocks(blocks, episodes=ep)
+    assert got.to_dict() == ref.to_dict()
+    for k, v in ref.to_dict().items():
+        if isinstance(v, float):
+            assert math.copysign(1, getattr(got, k)) == math.copysign(1, v), k
+    assert got.episodes is ep

@@ -115,6 +115,121 @@ def _min(x: np.ndarray) -> float:
     return float(np.min(x)) if x.size else math.nan
 
 
+# Bits of the sort key resolved per pass of `StreamedMedian`: a histogram of 2^16 counts.
+_DIGIT_BITS = 16
+
+
+def _sort_keys(x: np.ndarray) -> np.ndarray:
+    """Unsigned integers of the float bits of `x`, in the order of the (non-NaN) values.
+
+    Positive floats get the sign bit set, negative ones all bits flipped, so that
+    integer order is value order; the one pair of equal values with distinct keys is
+    -0.0 < +0.0.
+    """
+    width = 8 * x.dtype.itemsize
+    u = np.ascontiguousarray(x).view(f"u{x.dtype.itemsize}")
+    top = np.array(1 << (width - 1), u.dtype)
+    return np.where(u & top, ~u, u | top)
+
+
+def _from_sort_key(key: int, dtype: np.dtype) -> np.ndarray:
+    """The float of `dtype` whose `_sort_keys` is `key` (a 0-d array)."""
+    width = 8 * dtype.itemsize
+    u = np.array(key, f"u{dtype.itemsize}")
+    top = np.array(1 << (width - 1), u.dtype)
+    return (u ^ top if u & top else ~u).view(dtype)
+
+
+class StreamedMedian:
+    """`_median` of an array seen block by block, in a few passes over the blocks, out of core.
+
+    A radix selection over the float bits (`_sort_keys`) of the finite values: the
+    first pass counts them and histograms the top 16 bits of their keys, which gives
+    the bin of each middle rank (one for an odd count, two for an even one); each
+    further pass histograms the next 16 bits of the values in that bin, so that after
+    `8 * itemsize / 16` passes (2 for float32) the middle values are known exactly.
+    Their `np.median` (the value, or the mean of the two in the field's dtype, as
+    `np.median` averages them) is `_median` of the whole array. Memory: one block and
+    a histogram of 2^16 counts per middle rank.
+
+    Use: each pass, `feed` every block (the same blocks in every pass, in any
+    order), then `end_pass`; until `done`, then read `value`.
+    """
+
+    def __init__(self):
+        self.dtype = None
+        self.count = 0
+        self.done = False
+        self.value = math.nan
+        self._shift = None  # low bit of the digit histogrammed in this pass
+        self._targets = None  # per middle rank: [rank among the values of its bin, key prefix]
+        self._hists = {}
+
+    def feed(self, x: np.ndarray) -> None:
+        """Counts one block of this pass (any shape; non-finite values are left out)."""
+        if self.done:
+            return
+        x = np.asarray(x).ravel()
+        if self.dtype is None:
+            self.dtype = x.dtype
+            self._shift = 8 * x.dtype.itemsize - _DIGIT_BITS
+        elif x.dtype != self.dtype:
+            raise JaxnavError(f"StreamedMedian: a block of {x.dtype} after blocks of {self.dtype}")
+        x = x[np.isfinite(x)]
+        if self._targets is None:
+            self.count += x.size
+        if not x.size:
+            return
+        keys = _sort_keys(x)
+        digit_mask = (1 << _DIGIT_BITS) - 1
+        prefixes = [None] if self._targets is None else sorted({p for _, p in self._targets})
+        for p in prefixes:
+            k = keys if p is None else keys[(keys >> (self._shift + _DIGIT_BITS)) == p]
+            d = ((k >> self._shift) & digit_mask).astype(np.intp)
+            h = np.bincount(d, minlength=1 << _DIGIT_BITS)
+            self._hists[p] = h if p not in self._hists else self._hists[p] + h
+
+    def end_pass(self) -> bool:
+        """Ends a pass over the blocks; returns `done`."""
+        if self.done:
+            return True
+        if self._targets is None:
+            if self.count == 0:
+                self.done = True
+                return True
+            ranks = sorted({(self.count - 1) // 2, self.count // 2})
+            self._targets = [[r, None] for r in ranks]
+        for t in self._targets:
+            cum = np.cumsum(self._hists[t[1]])
+            b = int(np.searchsorted(cum, t[0], side="right"))
+            t[0] -= int(cum[b - 1]) if b else 0
+            t[1] = b if t[1] is None else (t[1] << _DIGIT_BITS) | b
+        self._hists = {}
+        self._shift -= _DIGIT_BITS
+        if self._shift < 0:
+            middle = np.array([_from_sort_key(p, self.dtype) for _, p in self._targets], self.dtype)
+            self.value = float(np.median(middle))
+            self.done = True
+        return self.done
+
+
+def streamed_median(blocks) -> float:
+    """`_median` of the concatenation of the arrays that `blocks()` iterates over, out of core.
+
+    Args:
+        blocks: a callable returning a fresh iterator over the blocks (called once per pass).
+
+    Returns:
+        The median of the finite values, equal to `_median` of the whole to the bit; NaN if none.
+    """
+    m = StreamedMedian()
+    while True:
+        for x in blocks():
+            m.feed(x)
+        if m.end_pass():
+            return m.value
+
+
 @dataclasses.dataclass(frozen=True)
 class Summary:
     """Aggregate statistics of a batch; the per-episode arrays are in `episodes`.
@@ -196,6 +311,76 @@ def summarize(episodes: Episodes, lyapunov_tol: float = LYAPUNOV_TOL) -> Summary
         lyapunov_monotone_rate=float(np.mean(monotone)) if monotone.size else math.nan,
         lyapunov_tolerance=float(lyapunov_tol),
         final_distance_median=_median(episodes.final_distance[finite]),
+        episodes=episodes,
+        **fields,
+    )
+
+
+# The medians of a summary, and whether they are over the finite (not NUMERICAL) episodes only.
+_MEDIANS = (
+    ("time_ratio", False),
+    ("path_length_ratio", False),
+    ("min_clearance", True),
+    ("final_distance", True),
+)
+
+
+def summarize_blocks(blocks, lyapunov_tol: float = LYAPUNOV_TOL, episodes=None) -> Summary:
+    """`summarize` of a batch seen block by block, equal to it to the bit, out of core.
+
+    The rates, the Lyapunov rate and the minimum are counted in the first pass over
+    the blocks; the medians are `StreamedMedian` selections, which take one more pass
+    for float32 fields (three more for float64). Memory: one block and a few
+    histograms, whatever the batch size.
+
+    Args:
+        blocks: a callable returning a fresh iterator over `Episodes` (the parts of the
+            batch, each once, in any order); called once per pass.
+        lyapunov_tol: as for `summarize`.
+        episodes: what the `Summary` keeps as its `episodes` (say a `ChunkedEpisodes`).
+
+    Returns:
+        The `Summary` that `summarize` gives for the concatenated blocks.
+    """
+    medians = {name: StreamedMedian() for name, _ in _MEDIANS}
+    counts = dict.fromkeys((name for name, _ in RATE_FIELDS), 0)
+    n = finite_n = monotone_k = 0
+    least = None
+    first = True
+    while True:
+        for ep in blocks():
+            finite = ep.status != Status.NUMERICAL
+            for name, only_finite in _MEDIANS:
+                x = getattr(ep, name)
+                medians[name].feed(x[finite] if only_finite else x)
+            if not first:
+                continue
+            n += int(ep.status.size)
+            for name, code in RATE_FIELDS:
+                counts[name] += int(np.sum(ep.status == code))
+            finite_n += int(np.sum(finite))
+            monotone_k += int(np.sum(ep.max_lyapunov_rise[finite] <= lyapunov_tol))
+            c = ep.min_clearance[finite]
+            c = c[np.isfinite(c)]
+            if c.size:
+                m = np.min(c)
+                least = m if least is None or m < least else least
+        first = False
+        if all([m.end_pass() for m in medians.values()]):
+            break
+    fields = {}
+    for name, _ in RATE_FIELDS:
+        fields[f"{name}_rate"] = counts[name] / n if n else math.nan
+        fields[f"{name}_ci95"] = wilson_interval(counts[name], n)
+    return Summary(
+        n=n,
+        time_ratio_median=medians["time_ratio"].value,
+        path_length_ratio_median=medians["path_length_ratio"].value,
+        min_clearance_min=math.nan if least is None else float(least),
+        min_clearance_median=medians["min_clearance"].value,
+        lyapunov_monotone_rate=monotone_k / finite_n if finite_n else math.nan,
+        lyapunov_tolerance=float(lyapunov_tol),
+        final_distance_median=medians["final_distance"].value,
         episodes=episodes,
         **fields,
     )
