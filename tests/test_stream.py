@@ -14,11 +14,13 @@ import signal
 import subprocess
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 import jaxnav
 from jaxnav.cli import _main as cli
@@ -86,8 +88,17 @@ def test_read_rows_equals_indexing_and_refuses_a_truncated_file(tmp_path):
 
 
 @pytest.mark.parametrize("shares", [1, 2])
-def test_stream_equals_in_memory(tmp_path, shares):
+def test_stream_equals_in_memory(tmp_path, shares, monkeypatch):
     n, chunk = 300, 64  # 5 chunks of 60 rows, not a multiple of 8
+    import jaxnav.runs._stream as stream
+
+    # The out-of-core passes in small blocks: the order sorted in 10 buckets (4 with shares, capped
+    # by MAX_PARTS) from a sample of every 18th distance; each field written in 10 (4) parts.
+    monkeypatch.setattr(stream, "BLOCK_ROWS", 32)
+    monkeypatch.setattr(stream, "MAX_PARTS", 4 if shares == 2 else 256)
+    monkeypatch.setattr(stream, "SORT_SAMPLE", 16)
+    parts = []
+    monkeypatch.setattr(stream._Parts, "__init__", _spy(stream._Parts.__init__, parts))
     key = jax.random.key(5)
     ctl, cfg0 = jaxnav.TeacherController(), jaxnav.SimConfig(save_every=0)
     run = StreamRun(tmp_path / "run", key, n, WCFG, shares=shares)
@@ -110,6 +121,13 @@ def test_stream_equals_in_memory(tmp_path, shares):
     extra = {f"workspace_{k}": np.asarray(v) for k, v in ws._asdict().items()}
     io.save_episodes(tmp_path / "ref.npz", ref.episodes, extra=extra)
     _assert_same_npz(tmp_path / "episodes.npz", tmp_path / "ref.npz")
+    with zipfile.ZipFile(tmp_path / "episodes.npz") as a, zipfile.ZipFile(tmp_path / "ref.npz") as b:
+        for name in b.namelist():
+            assert a.read(name) == b.read(name), name  # each member's bytes, header included
+    k = 4 if shares == 2 else 10
+    assert parts == [k] * (1 + len(jaxnav.Episodes._fields)), parts  # the sort, then each field
+    assert not (tmp_path / "run" / "workspaces" / "sort").exists()
+    assert not (tmp_path / "run" / "workspaces" / "parts").exists()
 
     # A second run loads every chunk and gives the same summary.
     again = StreamRun(tmp_path / "run", key, n, WCFG, shares=shares)
@@ -118,6 +136,73 @@ def test_stream_equals_in_memory(tmp_path, shares):
     assert not (tmp_path / "run" / "workspaces").exists() and (tmp_path / "run" / "chunks").is_dir()
     again.remove(keep_chunks=False)
     assert not (tmp_path / "run").exists()
+
+
+def _spy(init, calls):
+    """`_Parts.__init__` that records each part count."""
+
+    def spied(self, folder, k, dtype):
+        calls.append(k)
+        init(self, folder, k, dtype)
+
+    return spied
+
+
+def _sorted_by_file(tmp_path, d0, sample, monkeypatch, block, max_parts):
+    import jaxnav.runs._stream as stream
+
+    monkeypatch.setattr(stream, "BLOCK_ROWS", block)
+    monkeypatch.setattr(stream, "MAX_PARTS", max_parts)
+    np.save(tmp_path / "d0.npy", d0)
+    stream.sort_order_file(tmp_path / "d0.npy", tmp_path / "order.npy", tmp_path / "sort", sample)
+    assert not (tmp_path / "sort").exists()
+    order = np.load(tmp_path / "order.npy")
+    assert order.dtype == np.int32
+    return order
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    st.lists(st.sampled_from([0.0, 0.5, 1.0, 1.5, 2.0, 7.25]) | st.floats(0, 20), min_size=1, max_size=200),
+    st.integers(1, 64),
+    st.integers(1, 9),
+    st.integers(0, 2**32 - 1),
+)
+def test_sort_order_file_is_the_stable_argsort(tmp_path_factory, monkeypatch, d0, block, max_parts, seed):
+    tmp = tmp_path_factory.mktemp("sort")
+    d0 = np.array(d0, np.float64)
+    rng = np.random.default_rng(seed)
+    sample = d0[rng.random(d0.size) < 0.3]  # any sample: it places the boundaries only
+    got = _sorted_by_file(tmp, d0, sample, monkeypatch, block, max_parts)
+    np.testing.assert_array_equal(got, np.argsort(-d0, kind="stable"))
+
+
+@pytest.mark.parametrize(
+    "d0, sample",
+    [
+        # Ties by index, the tied value a boundary: every 2.0 lands in one bucket.
+        (np.array([2.0, 1.0, 2.0, 3.0, 2.0, 2.0, 1.0, 2.0, 3.0, 2.0] * 7), np.array([1.0, 2.0, 2.0, 2.0, 3.0])),
+        (np.full(100, 4.5), np.full(10, 4.5)),  # all equal: one bucket of everything
+        (np.arange(100.0)[::-1] % 13, np.zeros(0)),  # no sample: one bucket
+        (np.linspace(0, 1, 101), np.array([5.0, 6.0])),  # a sample outside the values
+    ],
+)
+def test_sort_order_file_ties_across_buckets(tmp_path, monkeypatch, d0, sample):
+    got = _sorted_by_file(tmp_path, d0, sample, monkeypatch, block=8, max_parts=6)
+    np.testing.assert_array_equal(got, np.argsort(-d0, kind="stable"))
+
+
+def test_npy_rows_reads_slices_without_the_whole(tmp_path):
+    from jaxnav.runs._stream import NpyRows
+
+    a = np.arange(30, dtype=np.int32).reshape(10, 3)
+    np.save(tmp_path / "a.npy", a)
+    rows = NpyRows(tmp_path / "a.npy")
+    assert rows.size == len(rows) == 10
+    for lo, hi in [(0, 10), (3, 7), (9, 10), (5, 5), (8, 20)]:
+        np.testing.assert_array_equal(rows[lo:hi], a[lo:hi])
+    with pytest.raises(TypeError):
+        rows[::2]
 
 
 def test_stream_refuses_another_run_before_sampling(tmp_path, monkeypatch):

@@ -4,24 +4,29 @@
 `evaluate(sample_shares(key, n, ...), ...)` bit for bit, without holding the batch:
 
 1. The sampling pass draws the workspaces block by block (`iter_workspaces`) into one
-   `.npy` file per field under `run_dir/workspaces/` and keeps, per episode, only the
-   start-target distance `d0` that orders the queue; the slowest obstacle-free `t*`,
-   which sizes the horizon, is a running maximum.
-2. The evaluation cuts the queue exactly as `evaluate_arrays` does (the same global
-   order by `d0`, longest first, the same chunk rows and padding), reads each chunk's
-   workspaces from the files, runs it and writes its results as a chunk file of
-   `RunDir` (resumable: a rerun loads the chunks that exist and computes the rest).
-3. The summary is `summarize` on `ChunkedEpisodes`, which reads one field at a time
-   from the chunk files, in the given order; `write_episodes` streams `episodes.npz`
-   (the episode fields and the workspaces, as `save_episodes` writes them) member by
-   member.
+   `.npy` file per field under `run_dir/workspaces/`, and the start-target distances
+   `d0` that order the queue into another; the slowest obstacle-free `t*`, which sizes
+   the horizon, is a running maximum.
+2. The queue order, `np.argsort(-d0, kind="stable")` as `run_order` computes it, is
+   sorted out of core into `workspaces/order.npy` (`sort_order_file`: a bucket sort
+   with boundaries from a sample of `d0`), and read back by contiguous slices.
+3. The evaluation cuts the queue exactly as `evaluate_arrays` does (the same global
+   order, the same chunk rows and padding), reads each chunk's workspaces from the
+   files, runs it and writes its results as a chunk file of `RunDir` (resumable: a
+   rerun loads the chunks that exist and computes the rest).
+4. The summary is `summarize_blocks` over the chunks of `ChunkedEpisodes` (two passes:
+   the counts, then the exact medians by a radix selection); `write_episodes` streams
+   `episodes.npz` (the episode fields and the workspaces, as `save_episodes` writes
+   them) member by member, each field put in episode order through scratch files of
+   `BLOCK_ROWS` episodes (`ChunkedEpisodes.write_field`).
 
-Resident memory is one chunk plus a few bytes per episode: while the queue is sorted,
-`d0` and the sort's result (8 bytes each), then the order (4 bytes) and one or two
-fields at a time (4 bytes each) for the summary and the episodes file; the workspaces,
-about 130 bytes an episode at 8 obstacle slots, stay on disk, and a chunk's rows, scattered
-over the files, are read row by row (`_read_rows`), not mapped. Because the
-chunks are the chunks of the in-memory run, every episode runs in the same queue
+Resident memory is one chunk, or one block of `BLOCK_ROWS` rows of the out-of-core passes
+(about 40 bytes a row: the sort's buckets, a field's parts), whatever the number of
+episodes: nothing is held per episode up to `BLOCK_ROWS * MAX_PARTS` episodes (2.7e8),
+and past that a bucket or part holds `n / MAX_PARTS` rows. The workspaces, about 130 bytes
+an episode at 8 obstacle slots, stay on disk, and a chunk's rows, scattered over the
+files, are read row by row (`_read_rows`), not mapped. Because the chunks are the
+chunks of the in-memory run, every episode runs in the same queue
 position of the same compiled call, which is what makes the results identical to the
 last bit (XLA vectorises a chunk's lanes, and the positions past the last full vector
 are computed by other instructions).
@@ -49,12 +54,22 @@ from jaxnav.runs._io import read_json
 from jaxnav.runs._resume import RunDir, hash_tree
 from jaxnav.sim._config import SimConfig
 from jaxnav.sim._integrate import batch_devices, check_inputs
-from jaxnav.sim._metrics import LYAPUNOV_TOL, Episodes, Summary, summarize
+from jaxnav.sim._metrics import LYAPUNOV_TOL, Episodes, Summary, summarize_blocks
 from jaxnav.sim._options import check_options
 from jaxnav.sim._robots import check_robot
 from jaxnav.sim._workspace import Workspace, WorkspaceConfig, iter_workspaces
 
 WORKSPACES = "workspaces"
+# The queue order, `[n]` episode indices, in `WORKSPACES` beside the workspace files.
+ORDER = "order.npy"
+# Rows per block of the out-of-core passes (the queue order's sort, the episode-order
+# fields of `episodes.npz`): about 40 bytes a row in flight, 40 MB.
+BLOCK_ROWS = 1 << 20
+# The most scratch files open at once (the buckets of the sort, the parts of a field):
+# past `BLOCK_ROWS * MAX_PARTS` rows (2.7e8) each bucket or part holds more rows than a block.
+MAX_PARTS = 256
+# Distances kept from the sampling pass to place the sort's bucket boundaries (512 KB).
+SORT_SAMPLE = 1 << 16
 
 
 class HorizonRows(NamedTuple):
@@ -141,6 +156,126 @@ def _read_rows(path: Path, idx: np.ndarray) -> np.ndarray:
     return np.frombuffer(buf, dtype).reshape(len(idx), *shape[1:]).copy()
 
 
+class NpyRows:
+    """Contiguous rows of a `.npy` file (C order), read by seeking, never mapped.
+
+    Takes the place of the array for `order[lo:hi]` and `order.size`.
+    """
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        with open(self.path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, fortran, self.dtype = read(f)
+            self.offset = f.tell()
+        if fortran or not shape:
+            raise JaxnavError(f"{self.path}: not a C-order array of rows")
+        self.size, self.shape = int(shape[0]), tuple(shape)
+        self.row_items = math.prod(shape[1:])
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __getitem__(self, s: slice) -> np.ndarray:
+        if not isinstance(s, slice) or s.step not in (None, 1):
+            raise TypeError("NpyRows reads contiguous slices only")
+        lo, hi, _ = s.indices(self.size)
+        hi = max(lo, hi)
+        with open(self.path, "rb") as f:
+            f.seek(self.offset + lo * self.row_items * self.dtype.itemsize)
+            a = np.fromfile(f, self.dtype, (hi - lo) * self.row_items)
+        if a.size != (hi - lo) * self.row_items:
+            raise JaxnavError(f"{self.path}: truncated at row {lo + a.size // max(1, self.row_items)}")
+        return a.reshape(hi - lo, *self.shape[1:])
+
+
+class _Parts:
+    """`k` scratch files of records, appended to part by part and read back whole, one at a time."""
+
+    def __init__(self, folder: Path, k: int, dtype):
+        self.folder, self.dtype = Path(folder), np.dtype(dtype)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.files = [open(self.folder / f"part_{j:05d}", "wb") for j in range(k)]  # noqa: SIM115 (close())
+
+    def append(self, part: np.ndarray, records: np.ndarray) -> None:
+        """Appends `records[i]` to part `part[i]`, keeping their order within each part."""
+        s = np.argsort(part, kind="stable")
+        records, counts = records[s], np.bincount(part, minlength=len(self.files))
+        ends = np.cumsum(counts)
+        for j in np.flatnonzero(counts):
+            self.files[j].write(records[ends[j] - counts[j] : ends[j]].tobytes())
+
+    def close(self) -> None:
+        for f in self.files:
+            f.close()
+
+    def read(self, j: int) -> np.ndarray:
+        """Part `j`, after `close`; its file is deleted."""
+        path = self.folder / f"part_{j:05d}"
+        a = np.fromfile(path, self.dtype)
+        path.unlink()
+        return a
+
+    def remove(self) -> None:
+        self.close()
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def _npy_header(f, dtype, n: int) -> None:
+    """The header `np.save` (and `np.savez`'s members) writes for an `[n]` array of `dtype`."""
+    header = {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False, "shape": (n,)}
+    np.lib.format.write_array_header_1_0(f, header)
+
+
+def sort_order_file(keys: Path, out: Path, scratch: Path, sample: np.ndarray) -> None:
+    """Writes `np.argsort(-d0, kind="stable")` of the `[n]` float64 `d0` in the `.npy` file `keys`, out of core.
+
+    A bucket sort: boundaries at quantiles of `sample` (values of `d0`) cut the keys
+    `-d0` into about `n / BLOCK_ROWS` buckets (at most `MAX_PARTS`); one pass over the
+    file, block by block, appends each key with its index to its bucket's scratch
+    file, in index order; then each bucket, in key order, is sorted stably in memory
+    and appended to `out`. Equal keys always fall in the same bucket (a key goes
+    after every boundary it is not below), so ties keep the index order, as in
+    `np.argsort`; a bucket that the sample misjudged is only larger, still correct.
+
+    Args:
+        keys: a `.npy` file of `[n]` float64 distances.
+        out: the `.npy` file written: `[n]` int32 (int64 from 2^31 rows) episode indices.
+        scratch: a folder for the buckets, removed afterwards.
+        sample: some of the distances (any, for the boundaries only).
+    """
+    src = NpyRows(keys)
+    n = src.size
+    k = max(1, min(MAX_PARTS, -(-n // BLOCK_ROWS)))
+    cut = np.sort(-np.asarray(sample, np.float64))
+    bounds = np.unique(cut[(np.arange(1, k) * cut.size) // k]) if k > 1 and cut.size else np.zeros(0)
+    rec = np.dtype([("key", "<f8"), ("index", "<i8")])
+    parts = _Parts(scratch, bounds.size + 1, rec)
+    try:
+        for lo in range(0, n, BLOCK_ROWS):
+            key = -src[lo : lo + BLOCK_ROWS]
+            r = np.empty(key.size, rec)
+            r["key"], r["index"] = key, np.arange(lo, lo + key.size)
+            parts.append(np.searchsorted(bounds, key, side="right"), r)
+            del key, r
+        parts.close()
+        order = _NpyFile(out, n)
+        try:
+            for j in range(len(parts.files)):
+                r = parts.read(j)
+                if r.size:
+                    idx = r["index"][np.argsort(r["key"], kind="stable")]
+                    order.append(idx.astype(np.int32) if n < 2**31 else idx)
+                del r
+        finally:
+            if order.f is not None:
+                order.f.close()
+        order.close()
+    finally:
+        parts.remove()
+
+
 def _d0_host(start: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Start-target distances in float64, as `run_order` computes them."""
     start, target = np.asarray(start, np.float64), np.asarray(target, np.float64)
@@ -203,7 +338,8 @@ class StreamRun:
         shutil.rmtree(self.store, ignore_errors=True)
         self.store.mkdir(parents=True)
         files = {name: _NpyFile(self.store / f"{name}.npy", self.n) for name in Workspace._fields}
-        d0 = np.empty(self.n, np.float64)
+        files["d0"] = _NpyFile(self.store / "d0.npy", self.n)
+        stride, sample = max(1, self.n // SORT_SAMPLE), []
         best_d, best = -math.inf, None
         lo = 0
         try:
@@ -212,7 +348,9 @@ class StreamRun:
                 for name, a in zip(Workspace._fields, host):
                     files[name].append(a)
                 m = host[0].shape[0]
-                d0[lo : lo + m] = _d0_host(host[0], host[1])
+                d0 = _d0_host(host[0], host[1])
+                files["d0"].append(d0)
+                sample.append(d0[(-lo) % stride :: stride])
                 # `horizon_steps` takes the largest t* = d0 (d0 - rT) / (v0 rT) of d0 in the
                 # workspaces' dtype; t* rises with d0 (sampled starts lie outside the target,
                 # d0 > rT), and rounding keeps that order, so the farthest episode has it.
@@ -227,14 +365,12 @@ class StreamRun:
                     f.f.close()
         for f in files.values():
             f.close()
-        release_freed_memory()  # the blocks' arrays, before the sort and the chunks
         self.horizon = best
-        np.negative(d0, out=d0)
-        order = np.argsort(d0, kind="stable")  # `run_order`: longest first
-        del d0
-        # Queue positions as int32 where they fit: 4 bytes an episode for the rest of the run.
-        self.order = order.astype(np.int32) if self.n < 2**31 else order
-        del order
+        # `run_order` (longest first), out of core: the queue order is read from its file.
+        sort_order_file(self.store / "d0.npy", self.store / ORDER, self.store / "sort", np.concatenate(sample))
+        (self.store / "d0.npy").unlink()
+        self.order = NpyRows(self.store / ORDER)
+        release_freed_memory()  # the blocks' and the sort's arrays, before the chunks
         self.dtype = str(np.load(self.store / "start.npy", mmap_mode="r").dtype)
 
     def rows(self, lo: int, hi: int) -> list:
@@ -342,8 +478,8 @@ class StreamRun:
             options=options,
         )
         episodes = ChunkedEpisodes(run, self.order, size, float(cfg.target_radius))
-        summary = summarize(episodes, lyapunov_tol)
-        release_freed_memory()  # the fields the summary read
+        summary = summarize_blocks(lambda: (ep for _, _, ep in episodes.blocks()), lyapunov_tol, episodes)
+        release_freed_memory()  # the chunks the summary read
         return summary
 
     def write_episodes(self, path, episodes: ChunkedEpisodes) -> Path:
@@ -358,7 +494,7 @@ class StreamRun:
             with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
                 for name in Episodes._fields:
                     with zf.open(f"{name}.npy", "w", force_zip64=True) as m:
-                        np.lib.format.write_array(m, episodes.field(name))
+                        episodes.write_field(m, name, self.store / "parts")
                     release_freed_memory()
                 for name in Workspace._fields:
                     with zf.open(f"workspace_{name}.npy", "w", force_zip64=True) as m:
@@ -368,7 +504,10 @@ class StreamRun:
         return io.atomic_write(path, write)
 
     def remove(self, keep_chunks: bool) -> None:
-        """Deletes the workspace files; and the whole run directory unless `keep_chunks`."""
+        """Deletes the workspace and order files; and the whole run directory unless `keep_chunks`.
+
+        The `ChunkedEpisodes` of this run read the order file: read them before.
+        """
         shutil.rmtree(self.store if keep_chunks else self.path, ignore_errors=True)
 
 
@@ -388,11 +527,13 @@ class ChunkedEpisodes:
     chunk file and returns the `[B]` array in the given order; the two ratios and the
     infinite clearance are computed per chunk by `Episodes.from_arrays`, element by
     element, so they equal those of the whole batch. Nothing is cached: memory holds
-    the fields a caller keeps.
+    the fields a caller keeps. `blocks` and `write_field` read the chunks without
+    building any `[B]` array (the summary and `episodes.npz` of a streamed run).
 
     Args:
         run: the `RunDir` whose chunk files hold the results (rows in queue order).
-        order: `[B]` queue order, `order[j]` the episode at queue position `j`.
+        order: `[B]` queue order, `order[j]` the episode at queue position `j`: an
+            array, or the `NpyRows` of a file (read by slices).
         rows: the rows of each chunk (`chunk_rows`).
         target_radius: the target radius the ratios use.
     """
@@ -410,17 +551,66 @@ class ChunkedEpisodes:
     def __len__(self) -> int:
         return int(self._order.size)
 
-    def field(self, name: str) -> np.ndarray:
-        """The `[B]` array of one `Episodes` field, in the given order."""
+    def blocks(self):
+        """Yields `(lo, hi, Episodes)` for each chunk: queue positions `lo:hi`, one chunk file at a time."""
         b = self._order.size
-        out = None
         for i in range(-(-b // self._rows)):
             lo, hi = i * self._rows, min(b, (i + 1) * self._rows)
             arrays = self._run.load(i, lo, hi)
             if arrays is None:
                 raise JaxnavError(f"{self._run.path}: chunk {i} is missing or damaged; rerun to recompute it")
-            v = getattr(Episodes.from_arrays(arrays, self._rt), name)
+            yield lo, hi, Episodes.from_arrays(arrays, self._rt)
+
+    def field(self, name: str) -> np.ndarray:
+        """The `[B]` array of one `Episodes` field, in the given order (all of it in memory)."""
+        out = None
+        for lo, hi, ep in self.blocks():
+            v = getattr(ep, name)
             if out is None:
-                out = np.empty(b, v.dtype)
+                out = np.empty(self._order.size, v.dtype)
             out[self._order[lo:hi]] = v
         return out
+
+    def write_field(self, f, name: str, scratch: Path) -> None:
+        """Writes one field as the `.npy` of its `[B]` array in the given order, out of core.
+
+        The bytes are those of `np.lib.format.write_array(f, self.field(name))`. The
+        chunks hold queue order; one pass over them appends each value with its
+        episode index to the scratch file of its part of the episodes (`BLOCK_ROWS`
+        consecutive episodes, at most `MAX_PARTS` parts), then each part in turn is
+        put in episode order in memory and written: one part and one chunk in memory.
+
+        Args:
+            f: a binary file open for writing.
+            name: an `Episodes` field.
+            scratch: a folder for the parts, removed afterwards.
+        """
+        b = self._order.size
+        per = max(BLOCK_ROWS, -(-b // MAX_PARTS))
+        parts, dtype = None, None
+        try:
+            for lo, hi, ep in self.blocks():
+                v = getattr(ep, name)
+                if parts is None:
+                    dtype = v.dtype
+                    parts = _Parts(scratch, -(-b // per), [("index", "<i8"), ("value", dtype.str)])
+                r = np.empty(hi - lo, parts.dtype)
+                r["index"], r["value"] = self._order[lo:hi], v
+                parts.append(r["index"] // per, r)
+            if parts is None:
+                raise JaxnavError(f"{self._run.path}: no chunks to write {name} from")
+            parts.close()
+            _npy_header(f, dtype, b)
+            for j in range(len(parts.files)):
+                r = parts.read(j)
+                lo, hi = j * per, min(b, (j + 1) * per)
+                out = np.empty(hi - lo, dtype)
+                seen = np.zeros(hi - lo, bool)
+                out[r["index"] - lo], seen[r["index"] - lo] = r["value"], True
+                if r.size != hi - lo or not seen.all():
+                    raise JaxnavError(f"{self._run.path}: the chunks do not hold episodes {lo}:{hi} once each")
+                f.write(out.tobytes())
+                del r, out, seen
+        finally:
+            if parts is not None:
+                parts.remove()
