@@ -226,21 +226,28 @@ def check_sampling_memory(n: int, k: int, what: str, per_episode: int = 0) -> No
     check_memory(n * (2 * workspace_bytes(k) + per_episode), what, hint="take a smaller --n")
 
 
-# What a streamed evaluation keeps per episode at its largest (`jaxnav.runs._stream`): while
-# the queue is sorted, the float64 distances, argsort's int64 result and its scratch.
-STREAM_EPISODE_BYTES = 3 * 8
-# One chunk of workspaces and results in flight, and the summary's fields (a few copies of one).
+# What a streamed evaluation holds at its largest (`jaxnav.runs._stream`): one chunk of
+# workspaces and results in flight, or one block of the passes over its files (the queue
+# order's sort, a field of episodes.npz), about 40 bytes a row; nothing per episode.
 STREAM_CHUNK_BYTES = 64 * 2**20
+STREAM_BLOCK_ROW_BYTES = 48
+# The streamed run's files beside the workspaces, chunks and episodes.npz, per episode: the
+# queue order (int32) and one field's scratch parts (an int64 index and a 4-byte value).
+STREAM_SCRATCH_BYTES = 4 + 12
 
 
 def check_stream_memory(n: int, k: int, what: str) -> None:
-    """Refuses a streamed evaluation of `n` episodes whose per-episode bookkeeping would not fit in memory."""
-    check_memory(n * STREAM_EPISODE_BYTES + STREAM_CHUNK_BYTES, what, hint="take a smaller --n")
+    """Refuses a streamed evaluation of `n` episodes whose chunk or blocks would not fit in memory."""
+    from jaxnav.runs._stream import BLOCK_ROWS, MAX_PARTS
+
+    rows = max(BLOCK_ROWS, -(-n // MAX_PARTS))  # past BLOCK_ROWS * MAX_PARTS episodes a block grows
+    check_memory(STREAM_CHUNK_BYTES + rows * STREAM_BLOCK_ROW_BYTES, what, hint="take a smaller --n")
 
 
 def stream_disk_bytes(n: int, k: int) -> int:
-    """Bytes a streamed evaluation writes at its largest: the sampled workspaces, the chunk files and episodes.npz."""
-    return n * (2 * workspace_bytes(k) + 2 * EPISODE_BYTES)
+    """Bytes a streamed evaluation writes at its largest: the sampled workspaces, the chunk files,
+    episodes.npz, the queue order and one field's scratch files."""
+    return n * (2 * workspace_bytes(k) + 2 * EPISODE_BYTES + STREAM_SCRATCH_BYTES)
 
 
 def _gb(nbytes: int) -> str:

@@ -31,6 +31,7 @@ from jaxnav.sim._metrics import (
     Episodes as Episodes,
     Summary as Summary,
     summarize as summarize,
+    summarize_blocks as summarize_blocks,
     wilson_interval as wilson_interval,
 )
 from jaxnav.sim._observe import Observation as Observation, observe as observe
@@ -106,6 +107,7 @@ __all__ = [
     "saved_instants",
     "strong_leaves",
     "summarize",
+    "summarize_blocks",
     "trajectory_bytes",
     "vector_field",
     "wilson_interval",
