@@ -22,7 +22,7 @@
 
 Resident memory is one chunk, or one block of `BLOCK_ROWS` rows of the out-of-core passes
 (about 40 bytes a row: the sort's buckets, a field's parts), whatever the number of
-episodes: nothing is held per episode up to `BLOCK_ROWS * MAX_PARTS` episodes (2.7e8),
+episodes: nothing is held per episode up to `BLOCK_ROWS * MAX_PARTS` episodes (1.3e8),
 and past that a bucket or part holds `n / MAX_PARTS` rows. The workspaces, about 130 bytes
 an episode at 8 obstacle slots, stay on disk, and a chunk's rows, scattered over the
 files, are read row by row (`_read_rows`), not mapped. Because the chunks are the
@@ -63,11 +63,12 @@ WORKSPACES = "workspaces"
 # The queue order, `[n]` episode indices, in `WORKSPACES` beside the workspace files.
 ORDER = "order.npy"
 # Rows per block of the out-of-core passes (the queue order's sort, the episode-order
-# fields of `episodes.npz`): about 40 bytes a row in flight, 40 MB.
-BLOCK_ROWS = 1 << 20
-# The most scratch files open at once (the buckets of the sort, the parts of a field):
-# past `BLOCK_ROWS * MAX_PARTS` rows (2.7e8) each bucket or part holds more rows than a block.
-MAX_PARTS = 256
+# fields of `episodes.npz`): about 40 bytes a row in flight, 10 MB.
+BLOCK_ROWS = 1 << 18
+# The most scratch files open at once (the buckets of the sort, the parts of a field), well
+# under the usual limit of 1,024 descriptors: past `BLOCK_ROWS * MAX_PARTS` rows (1.3e8)
+# each bucket or part holds more rows than a block (2e6 rows, 80 MB, at 1e9 episodes).
+MAX_PARTS = 512
 # Distances kept from the sampling pass to place the sort's bucket boundaries (512 KB).
 SORT_SAMPLE = 1 << 16
 
@@ -350,7 +351,7 @@ class StreamRun:
                 m = host[0].shape[0]
                 d0 = _d0_host(host[0], host[1])
                 files["d0"].append(d0)
-                sample.append(d0[(-lo) % stride :: stride])
+                sample.append(d0[(-lo) % stride :: stride].copy())  # not a view: it would keep the block
                 # `horizon_steps` takes the largest t* = d0 (d0 - rT) / (v0 rT) of d0 in the
                 # workspaces' dtype; t* rises with d0 (sampled starts lie outside the target,
                 # d0 > rT), and rounding keeps that order, so the farthest episode has it.
