@@ -251,14 +251,18 @@ class TestMemoryUpFront:
     """Arrays that cannot fit are refused with their size in GB, before any is made."""
 
     def test_evaluate_n(self, capsys, no_work, eight_gb, tmp_path):
+        # A streamed run keeps nothing per episode up to 1.3e8 episodes; past that its blocks
+        # grow by n / 512 rows of 48 bytes: 10^11 episodes need about 9.4 GB.
         line = refused(
-            ["evaluate", "--n", "1000000000", "--out", tmp_path / "o"], capsys, "--n 1,000,000,000: needs about"
+            ["evaluate", "--n", "100000000000", "--out", tmp_path / "o"],
+            capsys,
+            "--n 100,000,000,000: needs about 9.4 GB",
         )
         assert "GB of memory, more than the 8.0 GB available" in line
         assert not (tmp_path / "o").exists()
 
     def test_evaluate_n_beyond_any_machine(self, capsys, no_work, tmp_path):
-        refused(["evaluate", "--n", "100000000000", "--out", tmp_path / "o"], capsys, "GB of memory")
+        refused(["evaluate", "--n", "10000000000000", "--out", tmp_path / "o"], capsys, "GB of memory")
 
     def test_plot_trajectories(self, capsys, no_work, eight_gb, tmp_path):
         argv = ["plot", "--seed", "1", "--n", "16", "--steps", "100000000", "--out", tmp_path / "o.png"]

@@ -372,7 +372,7 @@ def test_memory_is_flat_in_n(tmp_path):
     argv = ["evaluate", "--steps", "32", "-q", "--chunk-size", "4096"]
     small = _peak_rss([*argv, "--n", "20000", "--out", tmp_path / "small"])
     large = _peak_rss([*argv, "--n", "200000", "--out", tmp_path / "large"])
-    # In memory the 180,000 more episodes take about 0.64 KB each (115 MB); streamed, at most
-    # about 30 bytes (5 MB, docs/evaluate.md). The rest of the difference is the allocators' pools,
-    # which fill over the first dozens of sampled blocks (about 60 MB here) and then stay.
+    # In memory the 180,000 more episodes take about 0.64 KB each (115 MB); streamed, nothing is
+    # kept per episode (docs/evaluate.md). The difference is the allocators' pools, which fill
+    # over the first dozens of sampled blocks (about 60 MB here) and then stay.
     assert large - small < 100 * 2**20, (small, large)
