@@ -117,12 +117,12 @@ def _malloc_trim():
 def release_freed_memory() -> None:
     """Hands the heap memory freed since the last call back to the system, where glibc can.
 
-    The phases of a streamed run (the sampling blocks, each chunk, the summary's and
-    the episodes file's fields) free arrays of a few to a few tens of MB, below
-    glibc's threshold for unmapping them at once; freed, they stay in the resident
-    set beside the next phase's arrays, so that the peak grows with `n`. Called after
-    the sampling pass, after each computed chunk, after the summary and after each
-    field written: about one call per chunk, each well under a millisecond.
+    The phases of a streamed run (the sampling blocks and the sort, each chunk, the
+    summary's chunks and the episodes file's fields) free arrays of a few to a few tens
+    of MB, below glibc's threshold for unmapping them at once; freed, they would stay
+    in the resident set beside the next phase's arrays. Called after the sampling pass
+    and its sort, after each computed chunk, after the summary and after each field
+    written: about one call per chunk, each well under a millisecond.
     """
     trim = _malloc_trim()
     if trim is not None:
