@@ -273,6 +273,53 @@ def test_chunked_nearest_obstacle_equals_one_reduction(monkeypatch):
     assert np.array_equal(np.argmax(nonzero, axis=1), j) and np.all(nonzero.sum(1) == 1)
 
 
+def _obstacle_arrays(pos, centers, offset, strided_max, monkeypatch):
+    """`geometry`'s `[K + 4]` arrays (walls included), traced afresh with `STRIDED_MAX = strided_max`."""
+    monkeypatch.setattr(observe_module, "STRIDED_MAX", strided_max)
+    tgt, size = jnp.zeros(2, jnp.float32), jnp.full(2, 30.0, jnp.float32)
+
+    def one(p, c, o):
+        g = geometry(p, tgt, c, o, walls=(size, 0.25))
+        return g.ox, g.oy, g.q, g.raw, g.R, g.R_disk
+
+    return [np.asarray(a) for a in jax.jit(jax.vmap(one))(pos, centers, offset)]
+
+
+def test_per_obstacle_rows_equal_the_array_path(monkeypatch):
+    """More obstacles than STRIDED_MAX: the arrays stacked from per-obstacle scalars hold the same
+    values, in the same slots, as the array path (to float32 rounding), walls appended last."""
+    rng = np.random.default_rng(3)
+    n, k = 2000, 12
+    assert k > observe_module.STRIDED_MAX
+    pos = rng.uniform(1, 29, (n, 2)).astype(np.float32)
+    centers = rng.uniform(0, 30, (n, k, 2)).astype(np.float32)
+    offset = rng.uniform(0.5, 2.5, (n, k)).astype(np.float32)
+    offset[:, 5] = -observe_module.FAR  # a masked slot
+    args = [jnp.asarray(a) for a in (pos, centers, offset)]
+    rows = _obstacle_arrays(*args, strided_max=8, monkeypatch=monkeypatch)
+    arrays = _obstacle_arrays(*args, strided_max=10**6, monkeypatch=monkeypatch)
+    for a, b in zip(rows, arrays):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-5)
+    np.testing.assert_allclose(rows[0][:, :k], centers[..., 0] - pos[:, :1], atol=1e-5)
+    np.testing.assert_array_equal(rows[0][:, k:], np.array([[-1, 0, 1, 0]] * n, np.float32))
+
+
+def test_apf_rollout_above_strided_max_matches_the_array_path(monkeypatch):
+    """APF at 10 obstacles: the per-obstacle rows and the stored (eps, R) change no status and
+    move the trajectories by float32 rounding only."""
+    ws = jaxnav.sample_workspaces(jax.random.key(4), 128, jaxnav.WorkspaceConfig(n_obstacles=(10, 10)))
+    cfg = jaxnav.SimConfig(steps=300, save_every=100)
+    outs = []
+    for strided_max in (8, 10**6):
+        monkeypatch.setattr(observe_module, "STRIDED_MAX", strided_max)
+        jax.clear_caches()
+        outs.append(jaxnav.rollout(ws, jaxnav.APFController(), cfg))
+    rows, arrays = outs
+    np.testing.assert_array_equal(np.asarray(rows.status), np.asarray(arrays.status))
+    np.testing.assert_allclose(np.asarray(rows.positions), np.asarray(arrays.positions), atol=1e-3)
+
+
 # ------------------------------------------------------------------ statuses against the plain implementation
 
 

@@ -364,7 +364,7 @@ def _scene(ws1, cfg: SimConfig, robot) -> Scene:
 
 
 def _packed_field(robot, controller, scene: Scene, one, opts: KernelOptions):
-    f = vector_field(robot, controller, scene, scalarize=opts.scalarize)
+    f = vector_field(robot, controller, scene, scalarize=opts.scalarize, store=lambda x: _store(x, one, opts))
 
     def fz(z):
         k, aux = f(_unpack(z))

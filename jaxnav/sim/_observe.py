@@ -28,6 +28,14 @@ FAR = 1.0e9
 # batch only while it can unroll the loop over the obstacles: at 18 slots and more it ran
 # scalar, and the teacher rollout fell from 56 to 8 M robot-steps/s (16 against 18 obstacles).
 NEAREST_CHUNK = 16
+# Above this many obstacle slots, `geometry` builds its `[K]` arrays from one scalar per
+# obstacle. Under the integrator's vmap a `[K]` array is `[B, K]`, and XLA CPU stores the
+# arrays passed between its fused loops row-major, so obstacle k is read with a stride of K
+# floats; LLVM vectorises such loads (as interleaved groups) only up to a stride of 8. At 9
+# slots and more those loops ran scalar, and the APF rollout fell from 26 to 6 M robot-steps/s
+# (8 against 10 obstacles). Built from scalars, each obstacle's entries are one contiguous row
+# of the batch. At 8 slots and fewer the arrays are kept as they are (the same program and bits).
+STRIDED_MAX = 8
 
 
 class Observation(NamedTuple):
@@ -172,7 +180,10 @@ def geometry(pos, target, centers, offset, walls=None) -> Geometry:
     (one fused reduction over the obstacles) and the rest, with the controller,
     through `jaxnav._fast.scalarize.scalarized`. More than `NEAREST_CHUNK` obstacles are
     reduced in chunks of that many, each computed from its own slice of `centers`
-    (the same operations per obstacle, so the same bits as one reduction).
+    (the same operations per obstacle, so the same bits as one reduction). With more
+    than `STRIDED_MAX` obstacles the returned `[K]` arrays are stacked from per-obstacle
+    scalars (the same formulas; XLA may round them differently, by fusing other
+    multiply-adds).
 
     Args:
         pos: `[2]` position; target: `[2]`; centers: `[K, 2]`; offset: `[K]`
@@ -199,6 +210,13 @@ def geometry(pos, target, centers, offset, walls=None) -> Geometry:
             cx, cy, _, craw = part(centers[s : s + NEAREST_CHUNK], offset[s : s + NEAREST_CHUNK])
             r = nearest(craw, cx, cy)
             best = r if best is None else _pick(best, r)  # an earlier chunk wins ties, like argmin
+    if k > STRIDED_MAX:  # one contiguous batch row per obstacle (see STRIDED_MAX)
+        rows = []
+        for i in range(k):
+            cx, cy = centers[i, 0] - px, centers[i, 1] - py
+            cq = cx * cx + cy * cy
+            rows.append((cx, cy, cq, jnp.sqrt(cq) - offset[i]))
+        ox, oy, q, raw = (jnp.stack(col) for col in zip(*rows))
     R_disk = jnp.minimum(best[0], FAR)  # exactly FAR when every slot is masked
     if walls is not None:
         size, rt = walls

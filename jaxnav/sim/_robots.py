@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from jaxnav._errors import JaxnavError
 from jaxnav._fast import fastmath as fastmath
 from jaxnav._fast.scalarize import scalarized
+from jaxnav.sim import _observe
 from jaxnav.sim._observe import Observation, assemble, clearance_offset, geometry
 from jaxnav.sim._workspace import validate_arm, validate_arm_params
 
@@ -74,7 +75,7 @@ def _control(controller, g, d_max):
 _scalarized_control = jax.jit(scalarized(_control))
 
 
-def _velocity(pos, scene: Scene, controller, scalarize: bool):
+def _velocity(pos, scene: Scene, controller, scalarize: bool, store):
     offset = scene.offset
     if offset is None:
         offset = clearance_offset(scene.radii, scene.mask, scene.robot_radius)
@@ -82,7 +83,14 @@ def _velocity(pos, scene: Scene, controller, scalarize: bool):
     g = geometry(pos, scene.target, scene.centers, offset, walls)
     control = _scalarized_control if scalarize else _control
     eps, d, u = control(controller, g, scene.d_max)
-    obs = Observation(d=d, u=u, R=g.R_disk, w=None, clearance=None, away=None, d_max=None)
+    R = g.R_disk
+    if store is not None and scene.centers.shape[0] > _observe.STRIDED_MAX:
+        # eps and R as one stored value: every later use reads it, so that XLA CPU does not
+        # re-compute the controller in each of them nor keep its per-obstacle values in
+        # buffers of their own, which the loops reading them ran scalar (one buffer each).
+        er = store(jax.lax.complex(eps, R))
+        eps, R = jnp.real(er), jnp.imag(er)
+    obs = Observation(d=d, u=u, R=R, w=None, clearance=None, away=None, d_max=None)
     if scene.speed is None:
         v = jnp.abs(scene.v0) * (obs.d / scene.d0) ** 2
     else:
@@ -93,7 +101,7 @@ def _velocity(pos, scene: Scene, controller, scalarize: bool):
     return vel, (obs.d, obs.R, eps)
 
 
-def cartesian_velocity(pos, scene: Scene, controller, *, scalarize: bool = True) -> tuple[jax.Array, Aux]:
+def cartesian_velocity(pos, scene: Scene, controller, *, scalarize: bool = True, store=None) -> tuple[jax.Array, Aux]:
     """Eq. (2)-(3): velocity of the controlled point and the observation summary.
 
     `v = |v0| d^2 / d0^2` along `theta + eps`, with `theta` the target direction
@@ -109,11 +117,15 @@ def cartesian_velocity(pos, scene: Scene, controller, *, scalarize: bool = True)
         scalarize: evaluate the controller through `jaxnav._fast.scalarize.scalarized`,
             so that its small vectors fuse into the loop of the RK stage
             (`KernelOptions.scalarize`; same values).
+        store: None, or the identity that XLA must compute once and keep (the
+            integrator's `_store`): with more than `jaxnav.sim._observe.STRIDED_MAX`
+            obstacles, `eps` and `R` are passed through it as one complex scalar before
+            they are used (same values).
 
     Returns:
         `(velocity [2], Aux)`: the velocity in workspace units per second.
     """
-    vel, (d, R, eps) = _velocity(pos, scene, controller, scalarize)
+    vel, (d, R, eps) = _velocity(pos, scene, controller, scalarize, store)
     return vel, Aux(pos=pos, d=d, R=R, eps=eps)
 
 
@@ -311,7 +323,7 @@ def check_robot(robot) -> Robot:
     return robot
 
 
-def vector_field(robot, controller, scene: Scene, *, scalarize: bool = True):
+def vector_field(robot, controller, scene: Scene, *, scalarize: bool = True, store=None):
     """Returns `f(state) -> (state', Aux)` for one episode.
 
     Args:
@@ -319,6 +331,7 @@ def vector_field(robot, controller, scene: Scene, *, scalarize: bool = True):
         controller: a controller pytree.
         scene: the episode's `Scene`.
         scalarize: as for `cartesian_velocity`.
+        store: as for `cartesian_velocity`.
 
     Returns:
         `f(state) -> (state derivative, Aux)` for one episode (no batch axis).
@@ -326,7 +339,7 @@ def vector_field(robot, controller, scene: Scene, *, scalarize: bool = True):
 
     def f(state):
         pos = robot.position(state)
-        vel, aux = cartesian_velocity(pos, scene, controller, scalarize=scalarize)
+        vel, aux = cartesian_velocity(pos, scene, controller, scalarize=scalarize, store=store)
         return robot.state_velocity(state, vel), aux
 
     return f
