@@ -320,6 +320,16 @@ def test_apf_rollout_above_strided_max_matches_the_array_path(monkeypatch):
     np.testing.assert_allclose(np.asarray(rows.positions), np.asarray(arrays.positions), atol=1e-3)
 
 
+def test_only_controllers_reading_the_obstacle_arrays_get_the_stored_eps():
+    """The (eps, R) store above STRIDED_MAX is for controllers that read `clearance` or `away`."""
+    robots = importlib.import_module("jaxnav.sim._robots")
+    g = geometry(jnp.zeros(2), jnp.ones(2), jnp.ones((10, 2)), jnp.ones(10))
+    assert robots._reads_obstacle_arrays(jaxnav.APFController(), g, 2.0)
+    assert not robots._reads_obstacle_arrays(jaxnav.TeacherController(), g, 2.0)
+    assert robots._reads_obstacle_arrays(lambda obs: obs.clearance[3], g, 2.0)
+    assert not robots._reads_obstacle_arrays(lambda obs: obs.R + 0.0 * obs.d, g, 2.0)
+
+
 # ------------------------------------------------------------------ statuses against the plain implementation
 
 

@@ -15,6 +15,7 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
+from jax.extend import core as jcore
 
 from jaxnav._errors import JaxnavError
 from jaxnav._fast import fastmath as fastmath
@@ -75,6 +76,25 @@ def _control(controller, g, d_max):
 _scalarized_control = jax.jit(scalarized(_control))
 
 
+_ARRAYS = ("ox", "oy", "q", "raw")
+
+
+def _reads_obstacle_arrays(controller, g, d_max) -> bool:
+    """Whether the controller's `eps` depends on the per-obstacle arrays of `g` (traced, not run).
+
+    A nested call (a controller's own `jit`) counts as reading all of its inputs.
+    """
+    closed = jax.make_jaxpr(lambda arrays: _control(controller, g._replace(**dict(zip(_ARRAYS, arrays))), d_max)[0])(
+        [getattr(g, n) for n in _ARRAYS]
+    )
+    jaxpr = closed.jaxpr
+    live = {v for v in jaxpr.outvars if not isinstance(v, jcore.Literal)}
+    for eqn in reversed(jaxpr.eqns):
+        if any(v in live for v in eqn.outvars):
+            live.update(v for v in eqn.invars if not isinstance(v, jcore.Literal))
+    return any(v in live for v in jaxpr.invars)
+
+
 def _velocity(pos, scene: Scene, controller, scalarize: bool, store):
     offset = scene.offset
     if offset is None:
@@ -84,10 +104,15 @@ def _velocity(pos, scene: Scene, controller, scalarize: bool, store):
     control = _scalarized_control if scalarize else _control
     eps, d, u = control(controller, g, scene.d_max)
     R = g.R_disk
-    if store is not None and scene.centers.shape[0] > _observe.STRIDED_MAX:
+    if (
+        store is not None
+        and scene.centers.shape[0] > _observe.STRIDED_MAX
+        and _reads_obstacle_arrays(controller, g, scene.d_max)
+    ):
         # eps and R as one stored value: every later use reads it, so that XLA CPU does not
         # re-compute the controller in each of them nor keep its per-obstacle values in
         # buffers of their own, which the loops reading them ran scalar (one buffer each).
+        # Controllers that see the nearest obstacle alone (teacher, MLP) ran slower with it.
         er = store(jax.lax.complex(eps, R))
         eps, R = jnp.real(er), jnp.imag(er)
     obs = Observation(d=d, u=u, R=R, w=None, clearance=None, away=None, d_max=None)
@@ -119,7 +144,8 @@ def cartesian_velocity(pos, scene: Scene, controller, *, scalarize: bool = True,
             (`KernelOptions.scalarize`; same values).
         store: None, or the identity that XLA must compute once and keep (the
             integrator's `_store`): with more than `jaxnav.sim._observe.STRIDED_MAX`
-            obstacles, `eps` and `R` are passed through it as one complex scalar before
+            obstacles and a controller that reads the per-obstacle arrays (`clearance`,
+            `away`), `eps` and `R` are passed through it as one complex scalar before
             they are used (same values).
 
     Returns:
