@@ -12,9 +12,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _cli import run
 
 import jaxnav
-from jaxnav.cli import _main as cli
 from jaxnav.learn import _finetune as ft, _nn as nn
 from jaxnav.learn._mlp import ENCODINGS, FEATURE_NAMES, MLPController
 from jaxnav.learn._nn import Net, init_mlp, make_net
@@ -688,11 +688,7 @@ def test_cli_and_api_share_the_eps_max_limit(command, tmp_path, capsys):
     with pytest.raises(jaxnav.JaxnavError) as api:
         jaxnav.TeacherController(eps_max=1.6)
     limit = str(api.value).split(": ", 1)[1].split(", got")[0]
-    try:
-        code = cli.main([command, "--eps-max", "1.6", "--out", str(tmp_path / "x")])
-    except SystemExit as e:
-        code = e.code
-    err = capsys.readouterr().err
+    code, _, err = run([command, "--eps-max", "1.6", "--out", tmp_path / "x"], capsys)
     assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
     assert limit in err and "got 1.6" in err, err
 

@@ -11,31 +11,12 @@ import jax
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from _cli import assert_one_line_error, run
 
 import jaxnav
 from jaxnav.cli import _common as common, _main as cli, _options as options
 from jaxnav.runs import _io as io
 from jaxnav.sim._status import Status
-
-
-def run(argv, capsys):
-    """`main(argv)` in-process: (exit code, stdout, stderr)."""
-    try:
-        code = cli.main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_one_line_error(code, err, match: str = ""):
-    assert code == 2, err
-    lines = err.splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("jaxnav: error: "), err
-    assert "Traceback" not in err
-    assert match.lower() in lines[0].lower(), lines[0]
-
 
 # ----------------------------------------------------------------------------- evaluate
 

@@ -20,6 +20,7 @@ import time
 
 import jax
 import pytest
+from _cli import run
 
 import jaxnav
 from jaxnav import _checks as checks
@@ -76,12 +77,8 @@ def eight_gb(monkeypatch):
 def refused(argv, capsys, match: str) -> str:
     """Runs `jaxnav ARGV` in-process and checks the one-line refusal; returns the line."""
     t0 = time.perf_counter()
-    try:
-        code = cli.main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
+    code, out, err = run(argv, capsys)
     elapsed = time.perf_counter() - t0
-    out, err = capsys.readouterr()
     assert code == 2, err
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("jaxnav: error: "), err

@@ -10,10 +10,10 @@ import matplotlib.image as mpimg
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from _cli import run
 
 import jaxnav
 from jaxnav import paper, viz as plot
-from jaxnav.cli import _main as cli
 from jaxnav.runs import _io as io
 from jaxnav.sim._status import Status
 from jaxnav.viz import _style as viz_style
@@ -169,18 +169,9 @@ def test_point_mass_rollout_is_refused(fig9):
 # ----------------------------------------------------------------------------- the command line
 
 
-def _run(argv, capsys):
-    try:
-        code = cli.main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 def test_cli_plot_fig9_scenario(tmp_path, capsys):
     out = tmp_path / "fig9c.png"
-    code, _, err = _run(
+    code, _, err = run(
         ["plot", "--scenario", "fig9c", "--controller", "teacher", "--save-every", "5", "--out", out], capsys
     )
     assert code == 0, err
@@ -193,7 +184,7 @@ def test_cli_plot_sampled_arm_workspaces(fig9, tmp_path, capsys):
     out = tmp_path / "arm.png"
     steps = fig9[1].steps
     argv = ["plot", "--robot", "arm", "--seed", "2", "--n", "3", "--obstacles", "6:6", "--steps", steps]
-    code, _, err = _run([*argv, "--save-every", "5", "--instants", "3", "--out", out], capsys)
+    code, _, err = run([*argv, "--save-every", "5", "--instants", "3", "--out", out], capsys)
     assert code == 0, err
     assert err.startswith("jaxnav: teacher: ")  # the statuses, then the file written
     _check_png(out, min_bytes=40_000)
@@ -209,7 +200,7 @@ def test_cli_plot_sampled_arm_workspaces(fig9, tmp_path, capsys):
     ],
 )
 def test_cli_plot_arm_bad_arguments(argv, match, tmp_path, capsys):
-    code, _, err = _run(["plot", *argv, "--out", tmp_path / "x.png"], capsys)
+    code, _, err = run(["plot", *argv, "--out", tmp_path / "x.png"], capsys)
     assert code == 2, err
     assert len(err.splitlines()) == 1 and err.startswith("jaxnav: error: ") and match in err
     assert not (tmp_path / "x.png").exists()

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _cli import run
 
 from jaxnav import JaxnavError
-from jaxnav.cli import _main as cli
 from jaxnav.runs import _io as io
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,16 +48,6 @@ def _writer(*args, check: bool = False, **kwargs):
         check=check,
         **kwargs,
     )
-
-
-def run(argv, capsys):
-    """`main(argv)` in-process: (exit code, stdout, stderr)."""
-    try:
-        code = cli.main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def assert_one_line_error(code, err, *parts):

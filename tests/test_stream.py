@@ -20,10 +20,10 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from _cli import run as run_cli
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import jaxnav
-from jaxnav.cli import _main as cli
 from jaxnav.runs import _io as io
 from jaxnav.runs._resume import run_fingerprint
 from jaxnav.runs._stream import StreamRun
@@ -235,20 +235,11 @@ def test_stream_returns_freed_memory_after_each_phase(tmp_path, monkeypatch):
     stream.release_freed_memory()
 
 
-def _cli(argv, capsys):
-    try:
-        code = cli.main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 EVAL = ["evaluate", "--n", "90", "--chunk-size", "20", "--obstacles", "3:7", "--seed", "2", "--horizon-factor", "2"]
 
 
 def test_cli_evaluate_equals_in_memory_evaluate(tmp_path, capsys):
-    code, _, err = _cli([*EVAL, "--out", tmp_path / "o"], capsys)
+    code, _, err = run_cli([*EVAL, "--out", tmp_path / "o"], capsys)
     assert code == 0, err
     assert "episodes/s" in err and "s left" in err  # progress with the rate and the time left
     # Published as one unit with its manifest; the scratch folder, stage and lock are gone.
@@ -264,7 +255,7 @@ def test_cli_evaluate_equals_in_memory_evaluate(tmp_path, capsys):
     for name in jaxnav.Episodes._fields:
         np.testing.assert_array_equal(getattr(episodes, name), getattr(ref.episodes, name), err_msg=name)
 
-    code, _, err = _cli([*EVAL, "-q", "--out", tmp_path / "q"], capsys)
+    code, _, err = run_cli([*EVAL, "-q", "--out", tmp_path / "q"], capsys)
     assert code == 0 and err == ""  # --quiet: no progress
 
 
@@ -275,7 +266,7 @@ def test_cli_evaluate_refuses_a_full_disk(tmp_path, capsys, monkeypatch):
 
     usage = shutil_module.disk_usage(tmp_path)
     monkeypatch.setattr(_common.shutil, "disk_usage", lambda p: usage._replace(free=10**6))
-    code, out, err = _cli(["evaluate", "--n", "100000", "--out", tmp_path / "o"], capsys)
+    code, out, err = run_cli(["evaluate", "--n", "100000", "--out", tmp_path / "o"], capsys)
     assert code == 2 and out == "" and len(err.splitlines()) == 1, err
     assert "GB of disk" in err and "--n 100,000" in err
     assert list((tmp_path / "o").iterdir()) == []  # nothing sampled, staged or published; the lock released
@@ -287,7 +278,7 @@ def test_cli_evaluate_takes_the_lock_before_sampling(tmp_path, capsys, monkeypat
     out = tmp_path / "o"
     monkeypatch.setattr(stream, "iter_workspaces", lambda *a, **k: pytest.fail("sampled before the lock"))
     with io.ResultsDir(out):  # another writer holds the folder
-        code, _, err = _cli([*EVAL, "--out", out], capsys)
+        code, _, err = run_cli([*EVAL, "--out", out], capsys)
     assert code == 2 and len(err.splitlines()) == 1 and "another jaxnav run is writing there" in err, err
     assert not (out / ".jaxnav-stream").exists()
 
@@ -305,7 +296,7 @@ def test_the_clean_up_keeps_the_scratch_folder_and_removes_its_half_written_file
     with io.ResultsDir(tmp_path / "o"):
         pass  # the clean-up on entry, under the lock
     assert sorted(p.name for p in chunks.iterdir()) == ["chunk_00003.npz"] and (scratch / "manifest.json").exists()
-    code, _, err = _cli(argv, capsys)  # the scratch of another run (another spec): replaced, then removed
+    code, _, err = run_cli(argv, capsys)  # the scratch of another run (another spec): replaced, then removed
     assert code == 0, err
     assert not scratch.exists()
     io.read_run(tmp_path / "o")

@@ -9,12 +9,12 @@ import math
 import jax
 import numpy as np
 import pytest
+from _cli import run
 from hypothesis import given, settings, strategies as st
 
 import jaxnav
 from jaxnav import viz
 from jaxnav._errors import JaxnavError
-from jaxnav.cli import _main as cli
 from jaxnav.runs import _suites as suites
 from jaxnav.runs._suites import SUITES, decode_statuses, encode_statuses, paired_sign_test, sample_suite, sign_test_p
 from jaxnav.sim import _workspace as workspace
@@ -343,15 +343,6 @@ def test_wilson_interval_brackets_the_share(kn):
 
 
 # ----------------------------------------------------------------------------- CLI
-
-
-def run(argv, capsys):
-    try:
-        code = cli.main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")
