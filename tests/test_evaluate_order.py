@@ -35,7 +35,13 @@ def test_run_order_sorts_by_start_target_distance():
     assert run_order(np.zeros((3, 2)), np.ones((3, 2))).tolist() == [0, 1, 2]
 
 
-@pytest.mark.parametrize("controller", [jaxnav.TeacherController(), jaxnav.APFController()], ids=["teacher", "apf"])
+# The queue does not look at the controller: the APF case (a second pair of compilations)
+# runs with `-m slow`.
+@pytest.mark.parametrize(
+    "controller",
+    [jaxnav.TeacherController(), pytest.param(jaxnav.APFController(), marks=pytest.mark.slow)],
+    ids=["teacher", "apf"],
+)
 def test_queue_equals_chunks_in_the_given_order(controller):
     ws = _ws()
     cfg = jaxnav.SimConfig(steps=1500, save_every=0)

@@ -333,8 +333,9 @@ def test_only_controllers_reading_the_obstacle_arrays_get_the_stored_eps():
 # ------------------------------------------------------------------ statuses against the plain implementation
 
 
-# The NumPy reference dominates the teacher's check: the 10,000-episode check runs with
-# `-m slow`, the default run checks the same bound on 2,000 episodes (at most two disagreements).
+# The NumPy reference dominates the teacher's check and the float64 evaluation the MLP's:
+# the 10,000-episode checks run with `-m slow`, the default run checks the same bound on
+# 2,000 episodes (at most two disagreements).
 EPISODES = [2_000, pytest.param(10_000, marks=pytest.mark.slow)]
 
 
@@ -361,10 +362,10 @@ def _to64(tree):
     )
 
 
-def test_fast_float32_mlp_statuses_match_plain_float64_on_10k_workspaces():
+@pytest.mark.parametrize("n", EPISODES)
+def test_fast_float32_mlp_statuses_match_plain_float64(n):
     ctl, _ = load_mlp(TRAINED_MLP)  # a trained controller (relative encoding, width 32)
     assert ctl.fast
-    n = 10_000
     ws = jaxnav.sample_workspaces(jax.random.key(2027), n, jaxnav.WorkspaceConfig())
     cfg = jaxnav.SimConfig(save_every=0)
     cfg = cfg.replace(steps=jaxnav.horizon_steps(ws, cfg, 1.5, multiple=64))

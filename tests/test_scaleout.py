@@ -151,6 +151,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+# `evaluate_distributed` over two localhost processes is also checked, end to end, by
+# tests/test_cli_research.py::test_shares_equal_two_process_distributed_run (the CLI's
+# `--distributed` run against the same shares in one process): this copy runs with `-m slow`.
+@pytest.mark.slow
 def test_two_processes_equal_one(tmp_path):
     coord = f"127.0.0.1:{_free_port()}"
     procs = [

@@ -58,18 +58,31 @@ def test_a_disk_nearer_than_every_wall_stays_the_nearest_obstacle():
     np.testing.assert_allclose(np.asarray(obs.w), [1.0, 0.0], atol=1e-6)
 
 
+WALL_CONTROLLERS = {
+    "teacher": jaxnav.TeacherController(),
+    "teacher-aware": jaxnav.TeacherController(target_aware=True),
+    "apf": jaxnav.APFController(),
+    "mlp-relative": _mlp("relative"),
+    "mlp-aware": _mlp("aware"),
+}
+# The arm with a network compiles the longest: those two run with `-m slow`. Each network
+# encoding meets the walls on the point robot, and the arm's walls reach every rule controller.
+SLOW_ON_THE_ARM = ("mlp-relative", "mlp-aware")
+
+
 @pytest.mark.parametrize(
-    "controller",
+    "robot, controller",
     [
-        jaxnav.TeacherController(),
-        jaxnav.TeacherController(target_aware=True),
-        jaxnav.APFController(),
-        _mlp("relative"),
-        _mlp("aware"),
+        pytest.param(
+            robot,
+            ctl,
+            id=f"{robot_id}-{name}",
+            marks=[pytest.mark.slow] if robot_id == "arm" and name in SLOW_ON_THE_ARM else [],
+        )
+        for robot_id, robot in (("point", None), ("arm", jaxnav.RPArm()))
+        for name, ctl in WALL_CONTROLLERS.items()
     ],
-    ids=["teacher", "teacher-aware", "apf", "mlp-relative", "mlp-aware"],
 )
-@pytest.mark.parametrize("robot", [None, jaxnav.RPArm()], ids=["point", "arm"])
 def test_every_controller_and_robot_sees_the_walls(controller, robot):
     # Near the left wall, heading along it and a little towards it; no disk anywhere.
     start, target = ([1.4, 8.0], [1.2, 22.0]) if robot is None else ([6.0, 1.4], [20.0, 1.2])
