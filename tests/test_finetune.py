@@ -93,9 +93,15 @@ def test_truncation_changes_the_gradient_not_the_loss_and_remat_changes_neither(
         assert diff > 1e-6
 
 
+# The step settings of every `finetune` call below on the default simulation: one compiled
+# step (the iteration count is not part of it). Large steps: some iterates worsen, which the
+# validation test needs.
+FC = ft.FinetuneConfig(iterations=3, batch=8, steps=60, window=20, lr=0.05)
+
+
 def test_finetune_updates_only_network_weights():
     ctl = _mlp(1)
-    fc = ft.FinetuneConfig(iterations=3, batch=8, steps=60, window=20)
+    fc = FC
     tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, progress=False)
     assert len(hist["loss"]) == 3 and all(np.isfinite(hist["loss"]))
     assert np.abs(np.asarray(tuned.ann1.layers[0][0] - ctl.ann1.layers[0][0])).max() > 0
@@ -106,7 +112,7 @@ def test_finetune_updates_only_network_weights():
 
 def test_validation_selects_an_iterate_and_never_worse_than_the_start():
     ctl = _mlp(1)
-    fc = ft.FinetuneConfig(iterations=4, batch=8, steps=60, window=20, lr=0.05)  # large steps: some iterates worsen
+    fc = dataclasses.replace(FC, iterations=4)
     wcfg = jaxnav.WorkspaceConfig()
     sets = [
         (jaxnav.sample_workspaces(jax.random.key(5 + i), 64, wcfg), jaxnav.SimConfig(steps=600, save_every=0))
@@ -172,8 +178,7 @@ def test_hard_workspaces_keep_collisions_and_near_misses():
 
 def test_finetune_with_a_pool_mixes_it_into_every_batch():
     ctl = _mlp(2)
-    # The settings of test_finetune_updates_only_network_weights: its compiled step is reused.
-    fc = ft.FinetuneConfig(iterations=3, batch=8, steps=60, window=20)
+    fc = FC
     pool = jaxnav.sample_workspaces(jax.random.key(9), 5, jaxnav.WorkspaceConfig())
     tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, pool=pool, pool_fraction=0.5, progress=False)
     assert len(hist["loss"]) == 3 and all(np.isfinite(hist["loss"]))
