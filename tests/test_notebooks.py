@@ -14,7 +14,16 @@ def test_there_are_notebooks():
     assert {p.stem for p in NOTEBOOKS} >= {"01_quickstart", "02_reproduce_paper", "03_finetune"}
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+# The reproduce notebook runs the whole pipeline (about two minutes); the default run covers the
+# pipeline with `tests/test_reproduce.py`'s tiny preset, and this notebook runs with -m slow.
+HEAVY = {"02_reproduce_paper"}
+
+
+@pytest.mark.parametrize(
+    "path",
+    [pytest.param(p, marks=pytest.mark.slow) if p.stem in HEAVY else p for p in NOTEBOOKS],
+    ids=lambda p: p.stem,
+)
 def test_notebook_runs(path, tmp_path, monkeypatch):
     monkeypatch.setenv("JAXNAV_NOTEBOOK_SMALL", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
