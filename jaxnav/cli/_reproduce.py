@@ -21,7 +21,13 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--out", type=Path, required=True, help="output directory")
     size = p.add_mutually_exclusive_group()
-    size.add_argument("--quick", action="store_const", const="quick", dest="preset", help="small sizes, ~1 minute")
+    size.add_argument(
+        "--quick",
+        action="store_const",
+        const="quick",
+        dest="preset",
+        help="small sizes, about 2 minutes (most of it compilation)",
+    )
     size.add_argument(
         "--full",
         action="store_const",
