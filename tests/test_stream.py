@@ -67,8 +67,8 @@ def test_iter_workspaces_concatenates_to_sample_shares():
         iter_workspaces(jax.random.key(1), 10, WCFG, shares=3)
 
 
-def test_read_rows_equals_indexing_and_refuses_a_truncated_file(tmp_path):
-    from jaxnav.runs._stream import _NpyFile, _read_rows
+def test_take_equals_indexing_and_refuses_a_truncated_file(tmp_path):
+    from jaxnav.runs._stream import NpyRows, _NpyFile
 
     arrays = {"c": np.arange(700 * 3 * 2, dtype=np.float32).reshape(700, 3, 2), "m": np.arange(700) % 3 == 0}
     idx = np.array([699, 0, 5, 5, 123, 1, 698])  # unsorted, with a repeat and both ends
@@ -77,14 +77,14 @@ def test_read_rows_equals_indexing_and_refuses_a_truncated_file(tmp_path):
         f.append(a[:300])
         f.append(a[300:])
         f.close()
-        got = _read_rows(tmp_path / f"{name}.npy", idx)
+        got = NpyRows(tmp_path / f"{name}.npy").take(idx)
         np.testing.assert_array_equal(got, a[idx])
         assert got.dtype == a.dtype and got.flags.writeable
-        assert _read_rows(tmp_path / f"{name}.npy", idx[:0]).shape == (0, *a.shape[1:])
+        assert NpyRows(tmp_path / f"{name}.npy").take(idx[:0]).shape == (0, *a.shape[1:])
     path = tmp_path / "c.npy"
     path.write_bytes(path.read_bytes()[:-8])
     with pytest.raises(jaxnav.JaxnavError, match="truncated"):
-        _read_rows(path, idx)
+        NpyRows(path).take(idx)
 
 
 @pytest.mark.parametrize("shares", [1, 2])

@@ -25,7 +25,7 @@ Resident memory is one chunk, or one block of `BLOCK_ROWS` rows of the out-of-co
 episodes: nothing is held per episode up to `BLOCK_ROWS * MAX_PARTS` episodes (1.3e8),
 and past that a bucket or part holds `n / MAX_PARTS` rows. The workspaces, about 130 bytes
 an episode at 8 obstacle slots, stay on disk, and a chunk's rows, scattered over the
-files, are read row by row (`_read_rows`), not mapped. Because the chunks are the
+files, are read row by row (`NpyRows.take`), not mapped. Because the chunks are the
 chunks of the in-memory run, every episode runs in the same queue
 position of the same compiled call, which is what makes the results identical to the
 last bit (XLA vectorises a chunk's lanes, and the positions past the last full vector
@@ -129,34 +129,6 @@ def release_freed_memory() -> None:
         trim(0)
 
 
-def _read_rows(path: Path, idx: np.ndarray) -> np.ndarray:
-    """Rows `idx` of a `.npy` file, each read by its own `pread`.
-
-    A chunk's episodes lie scattered over the files (the queue is ordered by `d0`).
-    Read through a memory map, every row faults in its page and the kernel's
-    fault-around maps the pages near it, all of which count in the resident set while
-    the file is mapped: 4,096 rows of a 192 MB file mapped 140 MB. Reading rows one
-    by one maps nothing, at about 2 microseconds a row.
-
-    Args:
-        path: a `.npy` file written by `_NpyFile`.
-        idx: `[m]` row indices.
-
-    Returns:
-        `[m, ...]` the rows, a new array.
-    """
-    with open(path, "rb") as f:
-        version = np.lib.format.read_magic(f)
-        header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-        shape, _, dtype = header(f)
-        row = dtype.itemsize * math.prod(shape[1:])
-        start, fd = f.tell(), f.fileno()
-        buf = b"".join([os.pread(fd, row, start + i * row) for i in np.asarray(idx, np.int64).tolist()])
-    if len(buf) != row * len(idx):
-        raise JaxnavError(f"{path}: truncated; rerun to sample the workspaces again")
-    return np.frombuffer(buf, dtype).reshape(len(idx), *shape[1:]).copy()
-
-
 class NpyRows:
     """Contiguous rows of a `.npy` file (C order), read by seeking, never mapped.
 
@@ -189,6 +161,22 @@ class NpyRows:
         if a.size != (hi - lo) * self.row_items:
             raise JaxnavError(f"{self.path}: truncated at row {lo + a.size // max(1, self.row_items)}")
         return a.reshape(hi - lo, *self.shape[1:])
+
+    def take(self, idx: np.ndarray) -> np.ndarray:
+        """Rows `idx` (`[m]`, any order), each read by its own `pread`: a new `[m, ...]` array.
+
+        A chunk's episodes lie scattered over the workspace files (the queue is ordered
+        by `d0`). Through a memory map every row read would fault in its page and the
+        kernel's fault-around the pages near it, all counted in the resident set while
+        the file is mapped, so that it would grow with `n`; `pread` maps nothing.
+        """
+        row = self.row_items * self.dtype.itemsize
+        with open(self.path, "rb") as f:
+            fd = f.fileno()
+            buf = b"".join([os.pread(fd, row, self.offset + i * row) for i in np.asarray(idx, np.int64).tolist()])
+        if len(buf) != row * len(idx):
+            raise JaxnavError(f"{self.path}: truncated; rerun to sample the workspaces again")
+        return np.frombuffer(buf, self.dtype).reshape(len(idx), *self.shape[1:]).copy()
 
 
 class _Parts:
@@ -377,7 +365,7 @@ class StreamRun:
     def rows(self, lo: int, hi: int) -> list:
         """The six workspace arrays of queue positions `lo:hi` (episodes `order[lo:hi]`)."""
         idx = self.order[lo:hi]
-        return [_read_rows(self.store / f"{name}.npy", idx) for name in Workspace._fields]
+        return [NpyRows(self.store / f"{name}.npy").take(idx) for name in Workspace._fields]
 
     def workspaces(self, lo: int = 0, hi: int | None = None) -> Workspace:
         """Episodes `lo:hi` in the given order, as NumPy arrays (for checks and small runs)."""

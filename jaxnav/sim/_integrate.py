@@ -246,9 +246,8 @@ def segment_disk_clearance2(ox, oy, sx, sy, lo=0.0, hi=1.0):
 
 
 # Obstacles per swept-collision reduction. As for `NEAREST_CHUNK` in `geometry`, XLA's CPU
-# reduction loop vectorises over the batch only while it unrolls the loop over the obstacles;
-# this loop body is larger, and at 16 slots per chunk the 32-obstacle teacher rollout ran at
-# 8.8 M robot-steps/s against 18.8 at 8 slots (the end-of-step test alone: 21.9).
+# reduction loop vectorises over the batch only while it unrolls the loop over the obstacles,
+# and this loop body is larger: chunks of 16 slots ran scalar, chunks of 8 stay vectorised.
 SWEPT_CHUNK = 8
 
 

@@ -31,9 +31,8 @@ NEAREST_CHUNK = 16
 # Above this many obstacle slots, `geometry` builds its `[K]` arrays from one scalar per
 # obstacle. Under the integrator's vmap a `[K]` array is `[B, K]`, and XLA CPU stores the
 # arrays passed between its fused loops row-major, so obstacle k is read with a stride of K
-# floats; LLVM vectorises such loads (as interleaved groups) only up to a stride of 8. At 9
-# slots and more those loops ran scalar, and the APF rollout fell from 26 to 6 M robot-steps/s
-# (8 against 10 obstacles). Built from scalars, each obstacle's entries are one contiguous row
+# floats; LLVM vectorises such loads (as interleaved groups) only up to a stride of 8, so at
+# 9 slots and more those loops run scalar. Built from scalars, each obstacle's entries are one contiguous row
 # of the batch. At 8 slots and fewer the arrays are kept as they are (the same program and bits).
 STRIDED_MAX = 8
 
