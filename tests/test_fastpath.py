@@ -12,6 +12,8 @@ the teacher a NumPy implementation of the same step
 networks (`fast=False`) in float64.
 """
 
+import dataclasses
+import functools
 import importlib
 from pathlib import Path
 
@@ -305,29 +307,108 @@ def test_per_obstacle_rows_equal_the_array_path(monkeypatch):
     np.testing.assert_array_equal(rows[0][:, k:], np.array([[-1, 0, 1, 0]] * n, np.float32))
 
 
-def test_apf_rollout_above_strided_max_matches_the_array_path(monkeypatch):
-    """APF at 10 obstacles: the per-obstacle rows and the stored (eps, R) change no status and
-    move the trajectories by float32 rounding only."""
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["apf"], meta_fields=[])
+@dataclasses.dataclass(frozen=True)
+class _ArrayAPF:
+    """APF without `obstacle_term`: the integrator hands it the `[K]` arrays to sum itself."""
+
+    apf: jaxnav.APFController
+
+    def __call__(self, obs):
+        return self.apf(obs)
+
+
+def _array_apf(ctl=None):
+    return _ArrayAPF(ctl or jaxnav.APFController())
+
+
+def test_array_reading_rollout_above_strided_max_matches_the_array_path(monkeypatch):
+    """A controller reading the `[K]` arrays at 10 obstacles: the per-obstacle rows and the stored
+    (eps, R) change no status and move the trajectories by float32 rounding only."""
     ws = jaxnav.sample_workspaces(jax.random.key(4), 128, jaxnav.WorkspaceConfig(n_obstacles=(10, 10)))
     cfg = jaxnav.SimConfig(steps=300, save_every=100)
     outs = []
     for strided_max in (8, 10**6):
         monkeypatch.setattr(observe_module, "STRIDED_MAX", strided_max)
         jax.clear_caches()
-        outs.append(jaxnav.rollout(ws, jaxnav.APFController(), cfg))
+        outs.append(jaxnav.rollout(ws, _array_apf(), cfg))
     rows, arrays = outs
     np.testing.assert_array_equal(np.asarray(rows.status), np.asarray(arrays.status))
     np.testing.assert_allclose(np.asarray(rows.positions), np.asarray(arrays.positions), atol=1e-3)
 
 
 def test_only_controllers_reading_the_obstacle_arrays_get_the_stored_eps():
-    """The (eps, R) store above STRIDED_MAX is for controllers that read `clearance` or `away`."""
+    """The (eps, R) store above STRIDED_MAX is for controllers that read `clearance` or `away`;
+    APF reads its pushes from `sums` when the geometry pass computed them."""
     robots = importlib.import_module("jaxnav.sim._robots")
+    apf = jaxnav.APFController()
     g = geometry(jnp.zeros(2), jnp.ones(2), jnp.ones((10, 2)), jnp.ones(10))
-    assert robots._reads_obstacle_arrays(jaxnav.APFController(), g, 2.0)
+    g_term = geometry(jnp.zeros(2), jnp.ones(2), jnp.ones((10, 2)), jnp.ones(10), term=apf.obstacle_term)
+    assert robots._reads_obstacle_arrays(apf, g, 2.0)
+    assert not robots._reads_obstacle_arrays(apf, g_term, 2.0)
     assert not robots._reads_obstacle_arrays(jaxnav.TeacherController(), g, 2.0)
     assert robots._reads_obstacle_arrays(lambda obs: obs.clearance[3], g, 2.0)
     assert not robots._reads_obstacle_arrays(lambda obs: obs.R + 0.0 * obs.d, g, 2.0)
+
+
+@pytest.mark.parametrize("k, walls", [(5, False), (8, True), (20, False), (20, True)])
+def test_obstacle_sums_in_the_reduction_equal_the_array_sums(k, walls):
+    """`geometry(term=...)` adds an `obstacle_term` up inside the nearest-obstacle reduction (in
+    chunks of SUM_CHUNK above it, walls last): the totals and their gradients equal the sums of
+    the terms over `clearance` and `away`, masked slots contributing nothing."""
+    assert 20 > 2 * observe_module.SUM_CHUNK
+    rng = np.random.default_rng(11 + k)
+    n = 2000
+    pos = rng.uniform(1, 29, (n, 2)).astype(np.float32)
+    centers = rng.uniform(0, 30, (n, k, 2)).astype(np.float32)
+    offset = rng.uniform(0.5, 2.5, (n, k)).astype(np.float32)
+    offset[:, 1] = -observe_module.FAR  # a masked slot
+    apf = jaxnav.APFController(rho0=6.0)  # wide enough that most obstacles push
+    wall_args = (jnp.full(2, 30.0, jnp.float32), 0.25) if walls else None
+    tgt = jnp.zeros(2, jnp.float32)
+
+    def fused(p, c, o):
+        return observe_module.assemble(geometry(p, tgt, c, o, wall_args, term=apf.obstacle_term), 2.0).sums
+
+    def plain(p, c, o):
+        obs = observe_module.assemble(geometry(p, tgt, c, o, wall_args), 2.0)
+        assert obs.sums is None
+        return observe_module.obstacle_sum(obs, apf.obstacle_term)
+
+    args = [jnp.asarray(a) for a in (pos, centers, offset)]
+    a, b = (np.asarray(jax.jit(jax.vmap(f))(*args), np.float64) for f in (fused, plain))
+    assert a.shape == (2, n) and np.all(np.isfinite(a))
+    # The float64 reference, and the bound float32 rounding allows: a clearance R = |o - x| - r
+    # carries the rounding of |o - x|, so the push ~ R^-3 is good to about 3 |o - x| / R ulps.
+    o = centers.astype(np.float64) - pos[:, None]
+    dist = np.linalg.norm(o, axis=-1)
+    clear = np.where(offset > -1e8, dist - offset, np.inf)
+    away = -o / dist[..., None]
+    if walls:
+        clear = np.concatenate([clear, pos - 0.25, 30.0 - pos - 0.25], axis=1)
+        normals = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        away = np.concatenate([away, np.broadcast_to(normals, (n, 4, 2))], axis=1)
+        dist = np.concatenate([dist, np.ones((n, 4))], axis=1)
+    R = np.maximum(clear, 1e-3)
+    push = np.where(R < apf.rho0, apf.eta * (1 / R - 1 / apf.rho0) / R**2, 0.0)
+    ref = np.einsum("nk,nkc->cn", push, away)
+    bound = 1e-6 * np.einsum("nk,nk->n", np.abs(push), 1 + 3 * dist / R) + 1e-7
+    assert np.mean(np.abs(ref[0]) > 0) > 0.5  # not a vacuous agreement
+    for sums in (a, b):
+        assert np.all(np.abs(sums - ref) <= bound)
+
+    # Gradients where no obstacle is in contact (the push is clipped there), row by row.
+    def grad_fx(f):  # d(total fx) / d(position), d(total fx) / d(centres)
+        return jax.jit(jax.vmap(jax.grad(lambda p, c, o: f(p, c, o)[0], argnums=(0, 1))))(*args)
+
+    grads = [np.asarray(g) for f in (fused, plain) for g in grad_fx(f)]
+    free = clear.min(axis=1) > 0.1
+    assert free.mean() > 0.5
+    for g_fused, g_plain in ((grads[0], grads[2]), (grads[1], grads[3])):
+        rows_f, rows_p = g_fused[free].reshape(free.sum(), -1), g_plain[free].reshape(free.sum(), -1)
+        err = np.linalg.norm(rows_f - rows_p, axis=1)
+        assert np.all(err <= 1e-4 * np.linalg.norm(rows_p, axis=1) + 1e-5)
+    assert np.all(grads[1][:, 1] == 0)  # the masked slot's centre has no gradient
 
 
 # ------------------------------------------------------------------ statuses against the plain implementation
@@ -354,6 +435,21 @@ def test_fast_float32_statuses_match_plain_float64_numpy(n):
     assert len(np.unique(plain["status"])) >= 3
     both = (fast_status == plain["status"]) & (plain["status"] == jaxnav.Status.REACHED)
     np.testing.assert_allclose(np.asarray(fast.time)[both], plain["time"][both], rtol=1e-3)
+
+
+@pytest.mark.parametrize("n", EPISODES)
+def test_fast_float32_apf_statuses_match_plain_float64(n):
+    """APF with its pushes summed in the obstacle reduction, against the same formulas in float64
+    summed over the `[K]` arrays."""
+    ws = jaxnav.sample_workspaces(jax.random.key(2028), n, jaxnav.WorkspaceConfig())
+    cfg = jaxnav.SimConfig(save_every=0)
+    cfg = cfg.replace(steps=jaxnav.horizon_steps(ws, cfg, 1.5, multiple=64))
+    fast = np.asarray(jaxnav.evaluate(ws, jaxnav.APFController(), cfg).episodes.status)
+    with jax.enable_x64(True):
+        plain = np.asarray(jaxnav.evaluate(_to64(ws), _array_apf(_to64(jaxnav.APFController())), cfg).episodes.status)
+    agree = float(np.mean(fast == plain))
+    assert agree >= 0.999, f"statuses agree on {100 * agree:.3f} % of {n} episodes"
+    assert len(np.unique(plain)) >= 2
 
 
 def _to64(tree):

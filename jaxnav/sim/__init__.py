@@ -34,7 +34,12 @@ from jaxnav.sim._metrics import (
     summarize_blocks as summarize_blocks,
     wilson_interval as wilson_interval,
 )
-from jaxnav.sim._observe import Observation as Observation, observe as observe
+from jaxnav.sim._observe import (
+    Observation as Observation,
+    ObstacleTerm as ObstacleTerm,
+    observe as observe,
+    obstacle_sum as obstacle_sum,
+)
 from jaxnav.sim._options import KernelOptions as KernelOptions
 from jaxnav.sim._robots import (
     ARM_BASE as ARM_BASE,
@@ -74,6 +79,7 @@ __all__ = [
     "Episodes",
     "KernelOptions",
     "Observation",
+    "ObstacleTerm",
     "PointMass",
     "RK4",
     "RPArm",
@@ -97,6 +103,7 @@ __all__ = [
     "largest_safe_dt",
     "make_workspaces",
     "observe",
+    "obstacle_sum",
     "obstacle_free_time",
     "pad_obstacles",
     "rk_step",

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from jaxnav._checks import HALF_PI, check_eps_max, check_flag, check_scalar
 from jaxnav._fast import fastmath as fastmath
-from jaxnav.sim._observe import Observation
+from jaxnav.sim._observe import Observation, obstacle_sum
 
 
 def strong_leaves(tree):
@@ -158,15 +158,23 @@ class APFController:
             check_scalar(getattr(self, name), name, positive=True)
         check_eps_max(self.eps_max)
 
-    def __call__(self, obs: Observation) -> jax.Array:
-        R = jnp.maximum(obs.clearance, 1e-3)  # [K]; keep the push finite at contact
+    def obstacle_term(self, clearance, away_x, away_y):
+        """One obstacle's push `(fx, fy)`, scalars (`jaxnav.sim.ObstacleTerm`); zero beyond `rho0`."""
+        R = jnp.maximum(clearance, 1e-3)  # keep the push finite at contact
         push = jnp.where(R < self.rho0, self.eta * (1.0 / R - 1.0 / self.rho0) / R**2, 0.0)
-        force = self.k_att * obs.d * obs.u + jnp.sum(push[:, None] * obs.away, axis=0)
+        return push * away_x, push * away_y
+
+    def __call__(self, obs: Observation) -> jax.Array:
+        # The pushes summed over the obstacles: in rollouts the integrator adds them up in
+        # its obstacle pass (`obs.sums`), so the per-obstacle values never leave that loop.
+        fx, fy = obstacle_sum(obs, self.obstacle_term)
+        fx = self.k_att * obs.d * obs.u[0] + fx
+        fy = self.k_att * obs.d * obs.u[1] + fy
         # Angle from u to force: atan2(u x f, u . f). fastmath.atan2 (a vectorising
         # polynomial in float32, error <= 4e-7 rad; exact in float64) because XLA's CPU
         # atan2 is a scalar library call and dominated the step.
-        c = obs.u[0] * force[0] + obs.u[1] * force[1]
-        s = obs.u[0] * force[1] - obs.u[1] * force[0]
+        c = obs.u[0] * fx + obs.u[1] * fy
+        s = obs.u[0] * fy - obs.u[1] * fx
         return jnp.clip(fastmath.atan2(s, c), -self.eps_max, self.eps_max)
 
 

@@ -100,7 +100,7 @@ def _velocity(pos, scene: Scene, controller, scalarize: bool, store):
     if offset is None:
         offset = clearance_offset(scene.radii, scene.mask, scene.robot_radius)
     walls = None if scene.walls is None else (scene.walls, scene.robot_radius)
-    g = geometry(pos, scene.target, scene.centers, offset, walls)
+    g = geometry(pos, scene.target, scene.centers, offset, walls, term=getattr(controller, "obstacle_term", None))
     control = _scalarized_control if scalarize else _control
     eps, d, u = control(controller, g, scene.d_max)
     R = g.R_disk
