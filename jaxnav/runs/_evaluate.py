@@ -114,6 +114,8 @@ def evaluation_kernel(options: KernelOptions = DEFAULT_OPTIONS):
 
 def _pad_chunk(host: list, lo: int, hi: int, size: int) -> tuple:
     """Rows lo:hi of every (NumPy) leaf, padded to `size` rows by repeating the first row."""
+    if hi - lo == size:  # nothing to pad: no gathered copy
+        return tuple(jnp.asarray(leaf[lo:hi]) for leaf in host)
     idx = np.arange(lo, lo + size)
     idx = np.where(idx < hi, idx, lo)
     return tuple(jnp.asarray(leaf[idx]) for leaf in host)
