@@ -1,11 +1,21 @@
 """`evaluate_arrays` runs episodes as a queue in refilled lanes, longest first, and gives them back in order."""
 
+import io
+
 import jax
 import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.runs._evaluate import MAX_SLOTS, chunk_slots, evaluate_arrays, queue_slots, run_order
+from jaxnav.runs._evaluate import (
+    MAX_SLOTS,
+    Progress,
+    chunk_slots,
+    evaluate_arrays,
+    queue_slots,
+    queue_work,
+    run_order,
+)
 from jaxnav.sim._integrate import simulate
 from jaxnav.sim._metrics import EPISODE_FIELDS
 
@@ -121,3 +131,40 @@ def test_evaluate_summary_is_unchanged_by_the_chunking():
     a = jaxnav.evaluate(ws, jaxnav.TeacherController(), cfg, chunk_size=7)
     b = jaxnav.evaluate(ws, jaxnav.TeacherController(), cfg, chunk_size=30)
     assert a.to_dict() == b.to_dict()
+
+
+def test_queue_work_counts_steps_to_t_star_and_a_sample_stands_for_the_queue():
+    cfg = jaxnav.SimConfig(dt=0.1, steps=2000, v0=2.0, target_radius=0.5)
+    rng = np.random.default_rng(0)
+    d0 = -np.sort(-rng.uniform(1.0, 30.0, 100_000))  # queue order, longest first
+    t_star = d0 * (d0 - 0.5) / (2.0 * 0.5)
+    steps = np.minimum(t_star, 200.0) / 0.1 + 32  # the horizon caps the long ones
+    exact = queue_work(d0, cfg)
+    assert exact(0, 10) == pytest.approx(steps[:10].sum(), rel=1e-12)
+    assert exact(5_000, 90_000) == pytest.approx(steps[5_000:90_000].sum(), rel=1e-12)
+    # Every 50th episode, sorted, estimates the chunks of the whole queue to within 1 %.
+    sampled = queue_work(-np.sort(-d0[::50]), cfg, n=d0.size)
+    for lo, hi in ((0, 16_384), (40_000, 56_384), (83_616, 100_000)):
+        assert sampled(lo, hi) == pytest.approx(steps[lo:hi].sum(), rel=0.01)
+    assert exact(0, 16_384) > 3 * exact(83_616, 100_000)  # why counting episodes misleads
+    assert queue_work(d0, cfg.replace(v0=jax.numpy.full(3, 2.0))) is None  # per-episode parameters
+
+
+def test_progress_scales_the_time_so_far_by_the_work_left(monkeypatch):
+    now = [0.0]
+    monkeypatch.setattr("jaxnav.runs._evaluate.time.perf_counter", lambda: now[0])
+    out = io.StringIO()
+    p = Progress(stream=out)
+    p.set_work(lambda lo, hi: float(sum(range(100 - hi, 100 - lo))))  # position j costs 100 - j - 1
+    now[0] = 10.0
+    p(50, 100)  # 10 s for work 3725; 1225 left
+    p.skipped(25)
+    now[0] = 30.0
+    p(75, 100)  # a loaded chunk: no work computed; 300 left
+    lines = out.getvalue().splitlines()
+    assert lines[0].endswith(f"~{10 * 1225 / 3725:.0f} s left")
+    assert lines[1].endswith(f"~{30 * 300 / 3725:.0f} s left")
+    counted = Progress(stream=io.StringIO())  # without an estimate: the episodes left at the rate so far
+    now[0] = 40.0
+    counted(50, 100)
+    assert counted.stream.getvalue().strip().endswith("~10 s left")

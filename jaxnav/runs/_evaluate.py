@@ -81,7 +81,7 @@ def chunk_slots(start, target, cfg: SimConfig, rows: int) -> int:
         horizon = float(cfg.steps) * float(cfg.dt)
     except TypeError:  # per-episode parameters: no single horizon to compare with
         return queue_slots(rows)
-    d0 = np.hypot(*(np.asarray(target, np.float64) - np.asarray(start, np.float64)).T)
+    d0 = start_target_distance(start, target)
     if d0.size and np.mean(obstacle_free_time(d0, v0, rt) >= horizon) >= RUN_TO_HORIZON:
         return min(int(rows), MAX_SLOTS)
     return queue_slots(rows)
@@ -121,25 +121,79 @@ def _pad_chunk(host: list, lo: int, hi: int, size: int) -> tuple:
     return tuple(jnp.asarray(leaf[idx]) for leaf in host)
 
 
+def queue_work(d0, cfg: SimConfig, n: int | None = None, block: int = 64):
+    """An estimate of the work of queue positions, for the progress line's time left.
+
+    The queue runs its longest episodes first, so its chunks get cheaper as it goes and
+    a count of episodes overstates the time left. Each episode is taken to run
+    `min(t*, horizon) / dt + block / 2` steps: its obstacle-free time `t*` (a lower
+    bound under eq. (2); detours and time-outs run longer), plus half a block, since a
+    lane takes its next episode at the next block.
+
+    Args:
+        d0: `[m]` start-target distances in queue order (NumPy): every episode, or an
+            evenly spaced sample of the queue.
+        cfg: the concrete `SimConfig` of the run.
+        n: episodes in the queue (default `m`); a sample of `m` then stands for `n`.
+        block: steps per block of the queue.
+
+    Returns:
+        `(lo, hi) -> float`, the estimated RK4 steps of queue positions `lo:hi`; None
+        when `cfg` holds per-episode parameters.
+    """
+    try:
+        v0, rt, dt = float(cfg.v0), float(cfg.target_radius), float(cfg.dt)
+        horizon = float(cfg.steps) * dt
+    except TypeError:
+        return None
+    d0 = np.asarray(d0, np.float64)
+    steps = np.minimum(obstacle_free_time(d0, v0, rt), horizon) / dt + block / 2
+    cum = np.concatenate([[0.0], np.cumsum(steps)])
+    ranks = np.arange(cum.size)
+    scale = d0.size / (d0.size if n is None else max(1, int(n)))
+
+    def work(lo: int, hi: int) -> float:
+        at = np.interp(np.array([lo, hi]) * scale, ranks, cum)
+        return float(at[1] - at[0]) / scale
+
+    return work
+
+
 class Progress:
     """Prints one line per chunk to stderr: done, rate, estimated time left.
 
     The rate counts the episodes computed in this process: chunks loaded from a
-    resumed run (`skipped`) are done but take no time, so they stay out of it.
+    resumed run (`skipped`) are done but take no time, so they stay out of it. The
+    time left is the time so far scaled by the work left over the work computed:
+    estimated by `queue_work` where the evaluation gives it (`set_work`), else
+    counted in episodes.
     """
 
     def __init__(self, label: str = "evaluate", stream=None):
         self.label, self.stream, self.t0 = label, stream or sys.stderr, time.perf_counter()
         self.loaded = 0
+        self.work = None
+        self._prev, self._computed, self._skip = 0, 0.0, False
+
+    def set_work(self, work) -> None:
+        """Uses `work(lo, hi)`, the estimated cost of queue positions `lo:hi` (None: count episodes)."""
+        self.work = work
 
     def skipped(self, episodes: int) -> None:
         """Counts `episodes` as done without being computed now (loaded from a finished chunk)."""
         self.loaded += int(episodes)
+        self._skip = True
 
     def __call__(self, done: int, total: int) -> None:
         dt = time.perf_counter() - self.t0
         rate = (done - self.loaded) / dt if dt > 0 else float("nan")
-        eta = (total - done) / rate if rate > 0 else float("nan")
+        if self.work is None:
+            eta = (total - done) / rate if rate > 0 else float("nan")
+        else:
+            if not self._skip:
+                self._computed += self.work(self._prev, done)
+            eta = dt * self.work(done, total) / self._computed if self._computed > 0 else float("nan")
+        self._prev, self._skip = done, False
         print(
             f"{self.label}: {done:,}/{total:,} episodes ({100 * done / total:.0f}%), "
             f"{rate:,.0f} episodes/s, {dt:.1f} s elapsed, ~{eta:.0f} s left",
@@ -225,6 +279,7 @@ def evaluate_arrays(
         load_chunk=load_chunk,
         on_result=keep,
         length_aware=length_aware,
+        work=queue_work(start_target_distance(host[0], host[1]), cfg) if length_aware and progress else None,
         options=options,
     )
     arrays = {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in out.items()}
@@ -272,6 +327,7 @@ def run_queue(
     load_chunk=None,
     on_result=None,
     length_aware: bool = True,
+    work=None,
     options: KernelOptions | None = None,
 ) -> None:
     """Runs `b` queued episodes chunk by chunk, fetching each chunk's workspaces only when it runs.
@@ -295,6 +351,8 @@ def run_queue(
         load_chunk: optional `(index, lo, hi) -> arrays or None`: a chunk it returns is not computed.
         on_result: optional `(index, lo, hi, arrays) -> None` called for every chunk, computed or loaded.
         length_aware: run each chunk as a queue in `chunk_slots` refilled lanes.
+        work: optional `(lo, hi) -> float` (`queue_work`): the estimated cost of queue
+            positions `lo:hi`, from which a `Progress` estimates the time left.
         options: `KernelOptions` of the kernel.
     """
     options = check_options(options)
@@ -304,6 +362,8 @@ def run_queue(
     kernel, opts = evaluation_kernel(options), options.for_call(size, nested=False)
     if progress is True:
         progress = Progress()
+    if isinstance(progress, Progress) and work is not None:
+        progress.set_work(work)
     for i in range(-(-b // size)):
         lo, hi = i * size, min(b, (i + 1) * size)
         res = load_chunk(i, lo, hi) if load_chunk is not None else None
@@ -327,6 +387,12 @@ def run_queue(
             progress(hi, b)
 
 
+def start_target_distance(start, target) -> np.ndarray:
+    """`[B]` float64 `d0 = |target - start|` of `[B, 2]` host arrays: the queue's sort key."""
+    start, target = np.asarray(start, np.float64), np.asarray(target, np.float64)
+    return np.hypot(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])
+
+
 def run_order(start, target) -> np.ndarray:
     """Episode indices sorted by start-target distance `d0`, longest first (stable; NumPy, on the host).
 
@@ -337,9 +403,7 @@ def run_order(start, target) -> np.ndarray:
     Returns:
         `[B]` int64 permutation: `order[j]` is the episode run in position `j`.
     """
-    start, target = np.asarray(start, np.float64), np.asarray(target, np.float64)
-    d0 = np.hypot(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])
-    return np.argsort(-d0, kind="stable")
+    return np.argsort(-start_target_distance(start, target), kind="stable")
 
 
 def evaluate(

@@ -49,7 +49,7 @@ import numpy as np
 
 from jaxnav._errors import JaxnavError
 from jaxnav.runs import _io as io
-from jaxnav.runs._evaluate import CHUNK_SIZE, chunk_rows, run_queue
+from jaxnav.runs._evaluate import CHUNK_SIZE, chunk_rows, queue_work, run_queue, start_target_distance
 from jaxnav.runs._io import read_json
 from jaxnav.runs._resume import RunDir, hash_tree
 from jaxnav.sim._config import SimConfig
@@ -264,12 +264,6 @@ def sort_order_file(keys: Path, out: Path, scratch: Path, sample: np.ndarray) ->
         parts.remove()
 
 
-def _d0_host(start: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Start-target distances in float64, as `run_order` computes them."""
-    start, target = np.asarray(start, np.float64), np.asarray(target, np.float64)
-    return np.hypot(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])
-
-
 class StreamRun:
     """The sampled workspaces of one streaming evaluation, on disk under `run_dir`.
 
@@ -336,7 +330,7 @@ class StreamRun:
                 for name, a in zip(Workspace._fields, host):
                     files[name].append(a)
                 m = host[0].shape[0]
-                d0 = _d0_host(host[0], host[1])
+                d0 = start_target_distance(host[0], host[1])
                 files["d0"].append(d0)
                 sample.append(d0[(-lo) % stride :: stride].copy())  # not a view: it would keep the block
                 # `horizon_steps` takes the largest t* = d0 (d0 - rT) / (v0 rT) of d0 in the
@@ -355,7 +349,9 @@ class StreamRun:
             f.close()
         self.horizon = best
         # `run_order` (longest first), out of core: the queue order is read from its file.
-        sort_order_file(self.store / "d0.npy", self.store / ORDER, self.store / "sort", np.concatenate(sample))
+        sample = np.concatenate(sample)
+        sort_order_file(self.store / "d0.npy", self.store / ORDER, self.store / "sort", sample)
+        self.d0_sample = -np.sort(-sample)  # every stride-th episode: sorted, its ranks stand for queue positions
         (self.store / "d0.npy").unlink()
         self.order = NpyRows(self.store / ORDER)
         release_freed_memory()  # the blocks' and the sort's arrays, before the chunks
@@ -463,6 +459,7 @@ class StreamRun:
             progress=progress,
             on_chunk=save,
             load_chunk=load,
+            work=queue_work(self.d0_sample, cfg, n=self.n) if progress else None,
             options=options,
         )
         episodes = ChunkedEpisodes(run, self.order, size, float(cfg.target_radius))
