@@ -67,24 +67,44 @@ def test_iter_workspaces_concatenates_to_sample_shares():
         iter_workspaces(jax.random.key(1), 10, WCFG, shares=3)
 
 
-def test_take_equals_indexing_and_refuses_a_truncated_file(tmp_path):
+@pytest.mark.parametrize("block, max_parts", [(1 << 18, 512), (64, 4), (64, 512)])
+def test_scatter_rows_file_puts_every_row_at_its_destination(tmp_path, monkeypatch, block, max_parts):
+    """Out of core in blocks of `block` rows and at most `max_parts` parts (4: parts of more rows
+    than a block), for rows of any shape; a destination list that is not a permutation is refused."""
+    import jaxnav.runs._stream as stream
+
+    monkeypatch.setattr(stream, "BLOCK_ROWS", block)
+    monkeypatch.setattr(stream, "MAX_PARTS", max_parts)
+    n = 700
+    dest = np.random.default_rng(0).permutation(n)
+    for name, a in {"c": np.arange(n * 6, dtype=np.float32).reshape(n, 3, 2), "m": np.arange(n) % 3 == 0}.items():
+        out = tmp_path / f"{name}.npy"
+        stream.scatter_rows_file(n, lambda lo, hi, a=a: a[lo:hi], lambda lo, hi: dest[lo:hi], out, tmp_path / "s")
+        want = np.empty_like(a)
+        want[dest] = a
+        got = np.load(out)
+        assert got.dtype == a.dtype and got.shape == a.shape
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(stream.NpyRows(out)[100:450], want[100:450])
+        assert not (tmp_path / "s").exists()
+    twice = dest.copy()
+    twice[5] = twice[6]
+    with pytest.raises(jaxnav.JaxnavError, match="not a permutation"):
+        stream.scatter_rows_file(
+            n, lambda lo, hi: np.arange(lo, hi), lambda lo, hi: twice[lo:hi], tmp_path / "x.npy", tmp_path / "s"
+        )
+
+
+def test_npy_rows_refuses_a_truncated_file(tmp_path):
     from jaxnav.runs._stream import NpyRows, _NpyFile
 
-    arrays = {"c": np.arange(700 * 3 * 2, dtype=np.float32).reshape(700, 3, 2), "m": np.arange(700) % 3 == 0}
-    idx = np.array([699, 0, 5, 5, 123, 1, 698])  # unsorted, with a repeat and both ends
-    for name, a in arrays.items():
-        f = _NpyFile(tmp_path / f"{name}.npy", 700)
-        f.append(a[:300])
-        f.append(a[300:])
-        f.close()
-        got = NpyRows(tmp_path / f"{name}.npy").take(idx)
-        np.testing.assert_array_equal(got, a[idx])
-        assert got.dtype == a.dtype and got.flags.writeable
-        assert NpyRows(tmp_path / f"{name}.npy").take(idx[:0]).shape == (0, *a.shape[1:])
+    f = _NpyFile(tmp_path / "c.npy", 700)
+    f.append(np.zeros((700, 3), np.float32))
+    f.close()
     path = tmp_path / "c.npy"
     path.write_bytes(path.read_bytes()[:-8])
     with pytest.raises(jaxnav.JaxnavError, match="truncated"):
-        NpyRows(path).take(idx)
+        NpyRows(path)[600:700]
 
 
 @pytest.mark.parametrize("shares", [1, 2])
@@ -125,8 +145,10 @@ def test_stream_equals_in_memory(tmp_path, shares, monkeypatch):
         for name in b.namelist():
             assert a.read(name) == b.read(name), name  # each member's bytes, header included
     k = 4 if shares == 2 else 10
-    assert parts == [k] * (1 + len(jaxnav.Episodes._fields)), parts  # the sort, then each field
+    # The sort, the queue positions, each workspace field in queue order, then each episode field.
+    assert parts == [k] * (2 + len(jaxnav.Workspace._fields) + len(jaxnav.Episodes._fields)), parts
     assert not (tmp_path / "run" / "workspaces" / "sort").exists()
+    assert not (tmp_path / "run" / "workspaces" / "scatter").exists()
     assert not (tmp_path / "run" / "workspaces" / "parts").exists()
 
     # A second run loads every chunk and gives the same summary.

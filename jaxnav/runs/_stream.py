@@ -9,11 +9,14 @@
    the horizon, is a running maximum.
 2. The queue order, `np.argsort(-d0, kind="stable")` as `run_order` computes it, is
    sorted out of core into `workspaces/order.npy` (`sort_order_file`: a bucket sort
-   with boundaries from a sample of `d0`), and read back by contiguous slices.
+   with boundaries from a sample of `d0`), and read back by contiguous slices. The
+   workspace files are then written again in queue order under `workspaces/queue/`
+   (`scatter_rows_file`: the order's inverse, then each field, out of core), so that a
+   chunk's workspaces are contiguous rows.
 3. The evaluation cuts the queue exactly as `evaluate_arrays` does (the same global
    order, the same chunk rows and padding), reads each chunk's workspaces from the
-   files, runs it and writes its results as a chunk file of `RunDir` (resumable: a
-   rerun loads the chunks that exist and computes the rest).
+   queue-order files, runs it and writes its results as a chunk file of `RunDir`
+   (resumable: a rerun loads the chunks that exist and computes the rest).
 4. The summary is `summarize_blocks` over the chunks of `ChunkedEpisodes` (two passes:
    the counts, then the exact medians by a radix selection); `write_episodes` streams
    `episodes.npz` (the episode fields and the workspaces, as `save_episodes` writes
@@ -21,11 +24,12 @@
    `BLOCK_ROWS` episodes (`ChunkedEpisodes.write_field`).
 
 Resident memory is one chunk, or one block of `BLOCK_ROWS` rows of the out-of-core passes
-(about 40 bytes a row: the sort's buckets, a field's parts), whatever the number of
-episodes: nothing is held per episode up to `BLOCK_ROWS * MAX_PARTS` episodes (1.3e8),
-and past that a bucket or part holds `n / MAX_PARTS` rows. The workspaces, about 130 bytes
-an episode at 8 obstacle slots, stay on disk, and a chunk's rows, scattered over the
-files, are read row by row (`NpyRows.take`), not mapped. Because the chunks are the
+(about 40 bytes a row: the sort's buckets, a field's parts; 150 for the rows of the obstacle
+centres at 8 slots), whatever the number of episodes: nothing is held per episode up to
+`BLOCK_ROWS * MAX_PARTS` episodes (1.3e8), and past that a bucket or part holds
+`n / MAX_PARTS` rows. The workspaces, about 130 bytes an episode at 8 obstacle slots, stay
+on disk twice (in episode order for `episodes.npz`, in queue order for the chunks) and are
+read by seeking (`NpyRows`), not mapped. Because the chunks are the
 chunks of the in-memory run, every episode runs in the same queue
 position of the same compiled call, which is what makes the results identical to the
 last bit (XLA vectorises a chunk's lanes, and the positions past the last full vector
@@ -38,7 +42,6 @@ import ctypes
 import functools
 import hashlib
 import math
-import os
 import shutil
 import zipfile
 from pathlib import Path
@@ -62,6 +65,8 @@ from jaxnav.sim._workspace import Workspace, WorkspaceConfig, iter_workspaces
 WORKSPACES = "workspaces"
 # The queue order, `[n]` episode indices, in `WORKSPACES` beside the workspace files.
 ORDER = "order.npy"
+# The workspace files again, in queue order (what the chunks read), in this folder of `WORKSPACES`.
+QUEUE = "queue"
 # Rows per block of the out-of-core passes (the queue order's sort, the episode-order
 # fields of `episodes.npz`): about 40 bytes a row in flight, 10 MB.
 BLOCK_ROWS = 1 << 18
@@ -137,7 +142,8 @@ def release_freed_memory() -> None:
 class NpyRows:
     """Contiguous rows of a `.npy` file (C order), read by seeking, never mapped.
 
-    Takes the place of the array for `order[lo:hi]` and `order.size`.
+    Takes the place of the array for `order[lo:hi]`, a chunk's workspace rows and
+    `order.size`: a memory map's faulted-in pages would count in the resident set.
     """
 
     def __init__(self, path: Path):
@@ -166,22 +172,6 @@ class NpyRows:
         if a.size != (hi - lo) * self.row_items:
             raise JaxnavError(f"{self.path}: truncated at row {lo + a.size // max(1, self.row_items)}")
         return a.reshape(hi - lo, *self.shape[1:])
-
-    def take(self, idx: np.ndarray) -> np.ndarray:
-        """Rows `idx` (`[m]`, any order), each read by its own `pread`: a new `[m, ...]` array.
-
-        A chunk's episodes lie scattered over the workspace files (the queue is ordered
-        by `d0`). Through a memory map every row read would fault in its page and the
-        kernel's fault-around the pages near it, all counted in the resident set while
-        the file is mapped, so that it would grow with `n`; `pread` maps nothing.
-        """
-        row = self.row_items * self.dtype.itemsize
-        with open(self.path, "rb") as f:
-            fd = f.fileno()
-            buf = b"".join([os.pread(fd, row, self.offset + i * row) for i in np.asarray(idx, np.int64).tolist()])
-        if len(buf) != row * len(idx):
-            raise JaxnavError(f"{self.path}: truncated; rerun to sample the workspaces again")
-        return np.frombuffer(buf, self.dtype).reshape(len(idx), *self.shape[1:]).copy()
 
 
 class _Parts:
@@ -214,6 +204,56 @@ class _Parts:
     def remove(self) -> None:
         self.close()
         shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def scatter_rows_file(n: int, rows, dest, out: Path, scratch: Path) -> None:
+    """Writes the `.npy` file `out` of `n` rows with row `dest(lo, hi)[i]` = `rows(lo, hi)[i]`, out of core.
+
+    One pass over the sources, block by block, appends each row with its destination
+    to the scratch file of its part of the output (`BLOCK_ROWS` consecutive rows, at
+    most `MAX_PARTS` parts); then each part in turn is put in place in memory and
+    written. `dest` must be a permutation of `range(n)`.
+
+    Args:
+        n: rows, >= 1.
+        rows: `(lo, hi) -> [hi - lo, ...]` source rows `lo:hi` (NumPy).
+        dest: `(lo, hi) -> [hi - lo]` integer destinations of the same rows.
+        out: the `.npy` file written.
+        scratch: a folder for the parts, removed afterwards.
+    """
+    per = max(BLOCK_ROWS, -(-n // MAX_PARTS))
+    parts = None
+    try:
+        for lo in range(0, n, BLOCK_ROWS):
+            hi = min(n, lo + BLOCK_ROWS)
+            v, to = rows(lo, hi), np.asarray(dest(lo, hi), np.int64)
+            if parts is None:
+                row_dtype, row_shape = v.dtype, v.shape[1:]
+                parts = _Parts(scratch, -(-n // per), [("dest", "<i8"), ("row", v.dtype.str, row_shape)])
+            r = np.empty(hi - lo, parts.dtype)
+            r["dest"], r["row"] = to, v
+            parts.append(to // per, r)
+            del v, to, r
+        parts.close()
+        f = _NpyFile(out, n)
+        try:
+            for j in range(len(parts.files)):
+                r = parts.read(j)
+                lo, hi = j * per, min(n, (j + 1) * per)
+                block = np.empty((hi - lo, *row_shape), row_dtype)
+                seen = np.zeros(hi - lo, bool)
+                block[r["dest"] - lo], seen[r["dest"] - lo] = r["row"], True
+                if r.size != hi - lo or not seen.all():
+                    raise JaxnavError(f"{out}: the destinations are not a permutation")
+                f.append(block)
+                del r, block, seen
+        finally:
+            if f.f is not None:
+                f.f.close()
+        f.close()
+    finally:
+        if parts is not None:
+            parts.remove()
 
 
 def sort_order_file(keys: Path, out: Path, scratch: Path, sample: np.ndarray) -> None:
@@ -354,13 +394,28 @@ class StreamRun:
         self.d0_sample = -np.sort(-sample)  # every stride-th episode: sorted, its ranks stand for queue positions
         (self.store / "d0.npy").unlink()
         self.order = NpyRows(self.store / ORDER)
-        release_freed_memory()  # the blocks' and the sort's arrays, before the chunks
+        # The workspaces again in queue order, so that a chunk reads contiguous rows: the
+        # queue position of every episode (the inverse of the order), then each field.
+        position = self.store / "position.npy"
+        scratch = self.store / "scatter"
+        scatter_rows_file(self.n, lambda lo, hi: np.arange(lo, hi), lambda lo, hi: self.order[lo:hi], position, scratch)
+        at = NpyRows(position)
+        (self.store / QUEUE).mkdir()
+        for name in Workspace._fields:
+            src = NpyRows(self.store / f"{name}.npy")
+            scatter_rows_file(
+                self.n, lambda lo, hi, src=src: src[lo:hi], lambda lo, hi: at[lo:hi], self._queued(name), scratch
+            )
+        position.unlink()
+        release_freed_memory()  # the blocks', the sort's and the scatter's arrays, before the chunks
         self.dtype = str(np.load(self.store / "start.npy", mmap_mode="r").dtype)
 
+    def _queued(self, name: str) -> Path:
+        return self.store / QUEUE / f"{name}.npy"
+
     def rows(self, lo: int, hi: int) -> list:
-        """The six workspace arrays of queue positions `lo:hi` (episodes `order[lo:hi]`)."""
-        idx = self.order[lo:hi]
-        return [NpyRows(self.store / f"{name}.npy").take(idx) for name in Workspace._fields]
+        """The six workspace arrays of queue positions `lo:hi` (episodes `order[lo:hi]`), read contiguously."""
+        return [NpyRows(self._queued(name))[lo:hi] for name in Workspace._fields]
 
     def workspaces(self, lo: int = 0, hi: int | None = None) -> Workspace:
         """Episodes `lo:hi` in the given order, as NumPy arrays (for checks and small runs)."""
