@@ -111,7 +111,7 @@ class ObstacleTerm(Protocol):
     values, zero for a masked slot. The controller reads the totals with
     `obstacle_sum(obs, self.obstacle_term)`: the integrator adds the terms up in
     its fused obstacle pass, `observe` leaves them to be summed from `clearance`
-    and `away`. Both add the same terms, in another order.
+    and `away`. Both add the same terms, to float32 rounding, in another order.
     """
 
     def obstacle_term(self, clearance: jax.Array, away_x: jax.Array, away_y: jax.Array) -> tuple: ...
