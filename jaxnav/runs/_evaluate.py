@@ -57,6 +57,15 @@ def queue_slots(rows: int) -> int:
 RUN_TO_HORIZON = 0.9
 
 
+def _scalar_settings(cfg: SimConfig):
+    """`(|v0|, rT, dt, horizon)` as floats, or None where `cfg` holds per-episode parameters."""
+    try:
+        dt = float(cfg.dt)
+        return abs(float(cfg.v0)), float(cfg.target_radius), dt, float(cfg.steps) * dt
+    except TypeError:  # arrays of parameters: no single horizon
+        return None
+
+
 def chunk_slots(start, target, cfg: SimConfig, rows: int) -> int:
     """The lanes of one device's queue for a chunk with these start and target positions.
 
@@ -76,11 +85,10 @@ def chunk_slots(start, target, cfg: SimConfig, rows: int) -> int:
     Returns:
         The lane count, in `[1, rows]`.
     """
-    try:
-        v0, rt = float(cfg.v0), float(cfg.target_radius)
-        horizon = float(cfg.steps) * float(cfg.dt)
-    except TypeError:  # per-episode parameters: no single horizon to compare with
+    settings = _scalar_settings(cfg)
+    if settings is None:
         return queue_slots(rows)
+    v0, rt, _, horizon = settings
     d0 = start_target_distance(start, target)
     if d0.size and np.mean(obstacle_free_time(d0, v0, rt) >= horizon) >= RUN_TO_HORIZON:
         return min(int(rows), MAX_SLOTS)
@@ -141,11 +149,10 @@ def queue_work(d0, cfg: SimConfig, n: int | None = None, block: int = 64):
         `(lo, hi) -> float`, the estimated RK4 steps of queue positions `lo:hi`; None
         when `cfg` holds per-episode parameters.
     """
-    try:
-        v0, rt, dt = float(cfg.v0), float(cfg.target_radius), float(cfg.dt)
-        horizon = float(cfg.steps) * dt
-    except TypeError:
+    settings = _scalar_settings(cfg)
+    if settings is None:
         return None
+    v0, rt, dt, horizon = settings
     d0 = np.asarray(d0, np.float64)
     steps = np.minimum(obstacle_free_time(d0, v0, rt), horizon) / dt + block / 2
     cum = np.concatenate([[0.0], np.cumsum(steps)])
