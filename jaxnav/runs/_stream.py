@@ -67,8 +67,9 @@ WORKSPACES = "workspaces"
 ORDER = "order.npy"
 # The workspace files again, in queue order (what the chunks read), in this folder of `WORKSPACES`.
 QUEUE = "queue"
-# Rows per block of the out-of-core passes (the queue order's sort, the episode-order
-# fields of `episodes.npz`): about 40 bytes a row in flight, 10 MB.
+# Rows per block of the out-of-core passes (the queue order's sort, the queue-order
+# workspace files, the episode-order fields of `episodes.npz`): records of 16 to 72 bytes
+# a row at 8 obstacle slots, about twice that in flight while a block is cut into parts.
 BLOCK_ROWS = 1 << 18
 # The most scratch files open at once (the buckets of the sort, the parts of a field), well
 # under the usual limit of 1,024 descriptors: past `BLOCK_ROWS * MAX_PARTS` rows (1.3e8)
@@ -206,54 +207,70 @@ class _Parts:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def scatter_rows_file(n: int, rows, dest, out: Path, scratch: Path) -> None:
-    """Writes the `.npy` file `out` of `n` rows with row `dest(lo, hi)[i]` = `rows(lo, hi)[i]`, out of core.
+def _scatter(n: int, blocks, write, scratch: Path, refuse) -> None:
+    """Puts `n` rows in place out of core, each at its destination.
 
-    One pass over the sources, block by block, appends each row with its destination
-    to the scratch file of its part of the output (`BLOCK_ROWS` consecutive rows, at
-    most `MAX_PARTS` parts); then each part in turn is put in place in memory and
-    written. `dest` must be a permutation of `range(n)`.
+    One pass over `blocks` appends each row with its destination to the scratch file
+    of its part of the output (`BLOCK_ROWS` consecutive rows, at most `MAX_PARTS`
+    parts); then each part in turn is put in place in memory and handed to `write`.
 
     Args:
         n: rows, >= 1.
-        rows: `(lo, hi) -> [hi - lo, ...]` source rows `lo:hi` (NumPy).
-        dest: `(lo, hi) -> [hi - lo]` integer destinations of the same rows.
-        out: the `.npy` file written.
+        blocks: an iterable of `(rows [m, ...], destinations [m])` (NumPy) that covers
+            every destination in `range(n)` once.
+        write: `block -> None`, called with the output rows in order, part by part.
         scratch: a folder for the parts, removed afterwards.
+        refuse: `(lo, hi) -> str`, the message of the `JaxnavError` raised when the
+            destinations do not cover the part `lo:hi` once each (or there is no block).
     """
     per = max(BLOCK_ROWS, -(-n // MAX_PARTS))
     parts = None
     try:
-        for lo in range(0, n, BLOCK_ROWS):
-            hi = min(n, lo + BLOCK_ROWS)
-            v, to = rows(lo, hi), np.asarray(dest(lo, hi), np.int64)
+        for v, to in blocks:
+            to = np.asarray(to, np.int64)
             if parts is None:
                 row_dtype, row_shape = v.dtype, v.shape[1:]
                 parts = _Parts(scratch, -(-n // per), [("dest", "<i8"), ("row", v.dtype.str, row_shape)])
-            r = np.empty(hi - lo, parts.dtype)
+            r = np.empty(to.size, parts.dtype)
             r["dest"], r["row"] = to, v
             parts.append(to // per, r)
             del v, to, r
+        if parts is None:
+            raise JaxnavError(refuse(0, n))
         parts.close()
-        f = _NpyFile(out, n)
-        try:
-            for j in range(len(parts.files)):
-                r = parts.read(j)
-                lo, hi = j * per, min(n, (j + 1) * per)
-                block = np.empty((hi - lo, *row_shape), row_dtype)
-                seen = np.zeros(hi - lo, bool)
-                block[r["dest"] - lo], seen[r["dest"] - lo] = r["row"], True
-                if r.size != hi - lo or not seen.all():
-                    raise JaxnavError(f"{out}: the destinations are not a permutation")
-                f.append(block)
-                del r, block, seen
-        finally:
-            if f.f is not None:
-                f.f.close()
-        f.close()
+        for j in range(len(parts.files)):
+            r = parts.read(j)
+            lo, hi = j * per, min(n, (j + 1) * per)
+            block = np.empty((hi - lo, *row_shape), row_dtype)
+            seen = np.zeros(hi - lo, bool)
+            block[r["dest"] - lo], seen[r["dest"] - lo] = r["row"], True
+            if r.size != hi - lo or not seen.all():
+                raise JaxnavError(refuse(lo, hi))
+            write(block)
+            del r, block, seen
     finally:
         if parts is not None:
             parts.remove()
+
+
+def scatter_rows_file(n: int, rows, dest, out: Path, scratch: Path) -> None:
+    """Writes the `.npy` file `out` of `n` rows, row `dest(lo, hi)[i]` being `rows(lo, hi)[i]` (`_scatter`).
+
+    Args:
+        n: rows, >= 1.
+        rows: `(lo, hi) -> [hi - lo, ...]` source rows `lo:hi` (NumPy), read `BLOCK_ROWS` at a time.
+        dest: `(lo, hi) -> [hi - lo]` integer destinations of the same rows, a permutation of `range(n)`.
+        out: the `.npy` file written.
+        scratch: a folder for the parts, removed afterwards.
+    """
+    blocks = ((rows(lo, min(n, lo + BLOCK_ROWS)), dest(lo, min(n, lo + BLOCK_ROWS))) for lo in range(0, n, BLOCK_ROWS))
+    f = _NpyFile(out, n)
+    try:
+        _scatter(n, blocks, f.append, scratch, lambda lo, hi: f"{out}: the destinations are not a permutation")
+    finally:
+        if f.f is not None:
+            f.f.close()
+    f.close()
 
 
 def sort_order_file(keys: Path, out: Path, scratch: Path, sample: np.ndarray) -> None:
@@ -615,10 +632,8 @@ class ChunkedEpisodes:
         """Writes one field as the `.npy` of its `[B]` array in the given order, out of core.
 
         The bytes are those of `np.lib.format.write_array(f, self.field(name))`. The
-        chunks hold queue order; one pass over them appends each value with its
-        episode index to the scratch file of its part of the episodes (`BLOCK_ROWS`
-        consecutive episodes, at most `MAX_PARTS` parts), then each part in turn is
-        put in episode order in memory and written: one part and one chunk in memory.
+        chunks hold queue order; `_scatter` puts each value at its episode index, one
+        part and one chunk in memory.
 
         Args:
             f: a binary file open for writing.
@@ -626,31 +641,19 @@ class ChunkedEpisodes:
             scratch: a folder for the parts, removed afterwards.
         """
         b = self._order.size
-        per = max(BLOCK_ROWS, -(-b // MAX_PARTS))
-        parts, dtype = None, None
-        try:
-            for lo, hi, ep in self.blocks():
-                v = getattr(ep, name)
-                if parts is None:
-                    dtype = v.dtype
-                    parts = _Parts(scratch, -(-b // per), [("index", "<i8"), ("value", dtype.str)])
-                r = np.empty(hi - lo, parts.dtype)
-                r["index"], r["value"] = self._order[lo:hi], v
-                parts.append(r["index"] // per, r)
-            if parts is None:
-                raise JaxnavError(f"{self._run.path}: no chunks to write {name} from")
-            parts.close()
-            _npy_header(f, dtype, (b,))
-            for j in range(len(parts.files)):
-                r = parts.read(j)
-                lo, hi = j * per, min(b, (j + 1) * per)
-                out = np.empty(hi - lo, dtype)
-                seen = np.zeros(hi - lo, bool)
-                out[r["index"] - lo], seen[r["index"] - lo] = r["value"], True
-                if r.size != hi - lo or not seen.all():
-                    raise JaxnavError(f"{self._run.path}: the chunks do not hold episodes {lo}:{hi} once each")
-                f.write(out.tobytes())
-                del r, out, seen
-        finally:
-            if parts is not None:
-                parts.remove()
+        started = False
+
+        def write(block):
+            nonlocal started
+            if not started:  # the header, once the dtype is known
+                _npy_header(f, block.dtype, (b,))
+                started = True
+            f.write(block.tobytes())
+
+        _scatter(
+            b,
+            ((getattr(ep, name), self._order[lo:hi]) for lo, hi, ep in self.blocks()),
+            write,
+            scratch,
+            lambda lo, hi: f"{self._run.path}: the chunks do not hold episodes {lo}:{hi} once each",
+        )
