@@ -35,9 +35,8 @@ FAR = 1.0e9
 # scalar, and the teacher rollout fell from 56 to 8 M robot-steps/s (16 against 18 obstacles).
 NEAREST_CHUNK = 16
 # Obstacles per reduction that also sums a controller's `obstacle_term`: with the sums and
-# their per-obstacle arithmetic the loop no longer vectorises at 16 obstacles. APF rollouts,
-# chunks of 4 / 8 / 16, in one process: 44 / 48 / 3.9 M robot-steps/s at 16 obstacles,
-# 24 / 30 / 2.0 at 32.
+# their per-obstacle arithmetic the loop no longer vectorises at 16 obstacles (APF ran about
+# ten times slower in chunks of 16 than of 8, at 16 and 32 obstacles; 4 was slower than 8).
 SUM_CHUNK = 8
 # Above this many obstacle slots, `geometry` builds its `[K]` arrays from one scalar per
 # obstacle. Under the integrator's vmap a `[K]` array is `[B, K]`, and XLA CPU stores the

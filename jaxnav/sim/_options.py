@@ -42,8 +42,6 @@ class KernelOptions:
             backward pass and lengthens its compilation, and for small batches the
             longer compilation outweighs the faster loop.
         unroll_min_batch: the smallest batch (episodes per compiled call) that is unrolled.
-            Below it the saving rarely repays the compilation: on 1,000 episodes the
-            unrolled MLP (width 32) `evaluate` compiled 1.4 s longer to run 0.03 s faster.
         vector_width: `xla_cpu_prefer_vector_width` of the top-level kernels, in bits
             (512 uses AVX-512 where the CPU has it); None leaves XLA's default.
         region_copy_insertion: `xla_cpu_copy_insertion_use_region_analysis`: without
