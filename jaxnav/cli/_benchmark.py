@@ -48,7 +48,7 @@ def add_parser(subparsers) -> None:
         "command line); default: the devices a plain `import jaxnav` has (one, unless JAX_NUM_CPU_DEVICES "
         "says more), so that the public rows are what a user's call gets",
     )
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, compile_cache=False)  # it measures compile times
 
 
 def run(args) -> int:

@@ -9,6 +9,11 @@ Commands, one module each:
     benchmark  robot-steps per second against NumPy (`_benchmark`).
     teach, train, record   the neural controller's data and training (`_teach`, `_train`, `_record`).
     suite      controllers on the held-out worlds of the hard suites (`_suite`).
+    cache      the compiled programs kept between runs (`_cache`).
+
+Every command but `benchmark` and `cache` first points JAX's persistent
+compilation cache at the command line's folder (`_cache.enable_compile_cache`), so
+a rerun reads its compiled kernels back instead of compiling them again.
 
 Bad arguments, and any `JaxnavError` from the library, print one line
 `jaxnav: error: <message>` on stderr and exit with status 2, no traceback. A
@@ -38,6 +43,7 @@ import jaxnav
 from jaxnav._errors import JaxnavError
 from jaxnav.cli import (
     _benchmark,
+    _cache,
     _evaluate,
     _finetune,
     _plot,
@@ -50,7 +56,7 @@ from jaxnav.cli import (
 )
 from jaxnav.cli._common import PROG, STEP_WARNING
 
-COMMANDS = (_evaluate, _plot, _sweep, _finetune, _reproduce, _benchmark, _teach, _train, _record, _suite)
+COMMANDS = (_evaluate, _plot, _sweep, _finetune, _reproduce, _benchmark, _teach, _train, _record, _suite, _cache)
 """The command modules, in the order `jaxnav --help` lists them."""
 
 
@@ -81,6 +87,8 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = build_parser().parse_args(argv)
     args.argv = argv
+    if getattr(args, "compile_cache", True):
+        _cache.enable_compile_cache()
     try:
         with warnings.catch_warnings():
             # The commands print the step-length warning as one line before the work
