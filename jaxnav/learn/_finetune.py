@@ -45,11 +45,13 @@ import optax
 
 from jaxnav._checks import check_count
 from jaxnav._errors import JaxnavError
+from jaxnav.learn._mlp import MLPController
 from jaxnav.runs._evaluate import evaluate, evaluate_arrays
 from jaxnav.sim._config import SimConfig, horizon_steps
 from jaxnav.sim._controllers import strong_leaves
 from jaxnav.sim._integrate import episode_dynamics
 from jaxnav.sim._metrics import Episodes, Summary, summarize
+from jaxnav.sim._options import KernelOptions
 from jaxnav.sim._robots import check_robot
 from jaxnav.sim._status import Status
 from jaxnav.sim._workspace import SAMPLE_BLOCK, Workspace, WorkspaceConfig, sample_workspaces
@@ -106,6 +108,19 @@ class FinetuneConfig:
             raise JaxnavError(f"barrier: 'mean' or 'min', got {self.barrier!r}")
 
 
+# The loss is differentiated, so its rollout is built for `grad`: without the scalariser and,
+# for an MLP, with one tanh call per layer (`MLPController.per_unit`). The formulas are the
+# forward kernel's; split into scalars, their backward pass is a program several times larger.
+GRADIENT_OPTIONS = KernelOptions(scalarize=False)
+
+
+def gradient_form(controller):
+    """`controller` in the form its differentiated rollout uses (an MLP: `per_unit=False`)."""
+    if isinstance(controller, MLPController) and controller.per_unit:
+        return controller.replace(per_unit=False)
+    return controller
+
+
 def _barrier(c, margin, softness):
     return softness * jax.nn.softplus((margin - c) / softness)
 
@@ -128,11 +143,12 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         term is `w_clearance * barrier(min_t c)` instead of the mean.
     """
     robot = check_robot(robot)
-    dyn = episode_dynamics(ws1, controller, cfg, robot)
+    dyn = episode_dynamics(ws1, gradient_form(controller), cfg, robot, GRADIENT_OPTIONS)
     anchored = fc.w_anchor > 0
     if anchored and reference is None:
         raise JaxnavError("episode_loss: w_anchor > 0 needs a reference controller")
-    ref_field = episode_dynamics(ws1, jax.lax.stop_gradient(reference), cfg, robot).field if anchored else None
+    ref = gradient_form(jax.lax.stop_gradient(reference)) if anchored else None
+    ref_field = episode_dynamics(ws1, ref, cfg, robot, GRADIENT_OPTIONS).field if anchored else None
     scene = dyn.scene
     dtype = scene.d0.dtype
     rT = jnp.asarray(cfg.target_radius, dtype)

@@ -272,7 +272,7 @@ def tanh_form(net: Net, hidden: str = "tanh", output: str = "tanh"):
     return out, acts, ((0.5, 0.5) if halved else (1.0, 0.0))
 
 
-def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh"):
+def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh", per_unit: bool = True):
     """`net_apply` through `tanh_form` and `jaxnav._fast.fastmath.tanh` for float32 inputs.
 
     Within `fastmath.TANH_MAX_ERROR` of `net_apply` per activation (the test suite
@@ -282,6 +282,9 @@ def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh"):
         net: the network.
         x: raw inputs `[..., n_in]`.
         hidden, output: its activations.
+        per_unit: for a single input vector, one `tanh` call per unit (what the
+            scalarised simulation kernel fuses into its RK stage); False: one call on
+            the layer's vector, the smaller program under `grad`. Same values.
 
     Returns:
         `[..., n_out]`.
@@ -296,7 +299,8 @@ def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh"):
         if name == "tanh":
             # One call per unit for a single vector: `jaxnav._fast.scalarize.scalarized` passes a
             # custom_jvp through whole, and a [m]-vector call would not fuse into the RK stage.
-            h = fastmath.tanh(h) if h.ndim != 1 else jnp.stack([fastmath.tanh(h[i]) for i in range(h.shape[0])])
+            split = per_unit and h.ndim == 1
+            h = jnp.stack([fastmath.tanh(h[i]) for i in range(h.shape[0])]) if split else fastmath.tanh(h)
     return h if (a, c) == (1.0, 0.0) else a * h + c
 
 
