@@ -13,8 +13,8 @@ from jaxnav.learn._mlp import MLPController
 from jaxnav.learn._nn import init_mlp, make_net
 
 
-# Width 3: tracing and compiling a rollout grows with the number of hidden units (the
-# forward kernels write one tanh per unit), and nothing here depends on the width.
+# Width 3: tracing and compiling a gradient through the rollout grows with the number of
+# hidden units (the fast path writes one tanh per unit), and nothing here depends on the width.
 def _mlp(seed=0, width=3, encoding="relative"):
     k1, k2 = jax.random.split(jax.random.key(seed))
     return MLPController(
@@ -250,33 +250,19 @@ def test_finetune_with_batches_from_the_pool_only():
     assert jax.tree.structure(only_pool) == jax.tree.structure(ctl) and all(np.isfinite(hist["loss"]))
 
 
-def test_the_loss_is_differentiated_in_the_vector_form(monkeypatch):
-    """The loss's rollout runs without the scalariser and with one tanh call per layer
-    (`gradient_form`), where the networks give the same values as per unit."""
-    from jaxnav.learn._nn import net_apply_fast
-
-    ctl = _mlp(1, width=8)
-    assert ft.gradient_form(ctl).per_unit is False and ctl.per_unit is True
-    with pytest.raises(jaxnav.JaxnavError, match="per_unit"):
-        ctl.replace(per_unit="no")
-    teacher = jaxnav.TeacherController()
-    assert ft.gradient_form(teacher) is teacher
-    x = jax.random.normal(jax.random.key(2), (256, 3), jnp.float32) * 2.0
-    for net, acts in ((ctl.ann1, ctl.act1), (ctl.ann2, ctl.act2)):
-        per_unit = jax.vmap(lambda v, net=net, acts=acts: net_apply_fast(net, v, *acts))(x)
-        per_layer = jax.vmap(lambda v, net=net, acts=acts: net_apply_fast(net, v, *acts, per_unit=False))(x)
-        np.testing.assert_array_equal(np.asarray(per_unit), np.asarray(per_layer))
-
-    # The loss builds its dynamics (the controller's and the anchor's) in that form.
+def test_the_loss_rolls_out_without_the_scalariser(monkeypatch):
+    """`episode_loss` builds its dynamics, the anchor's too, with `GRADIENT_OPTIONS`."""
+    assert ft.GRADIENT_OPTIONS.scalarize is False
     seen = []
     real = ft.episode_dynamics
 
     def spy(ws1, controller, cfg, robot, options):
-        seen.append((getattr(controller, "per_unit", None), options.scalarize))
+        seen.append(options.scalarize)
         return real(ws1, controller, cfg, robot, options)
 
     monkeypatch.setattr(ft, "episode_dynamics", spy)
+    ctl = _mlp(1)
     cfg = jaxnav.SimConfig(dt=0.1, steps=8, save_every=0)
     fc = ft.FinetuneConfig(steps=8, window=4, w_anchor=1.0)
     jax.make_jaxpr(ft.batch_loss, static_argnums=(2, 3, 4))(ctl, tuple(_ws()), cfg, fc, None, ctl)
-    assert seen == [(False, False), (False, False)]
+    assert seen == [False, False]

@@ -172,6 +172,10 @@ def _eval_split(jaxpr, consts, args):
             inner = eqn.params["jaxpr"]
             inner_jaxpr, inner_consts = (inner.jaxpr, inner.consts) if hasattr(inner, "consts") else (inner, ())
             outs = _eval_split(inner_jaxpr, inner_consts, ins)
+        elif name == "custom_jvp_call":
+            # The primal only: `scalarized` differentiates the original function instead.
+            inner = eqn.params["call_jaxpr"]
+            outs = _eval_split(inner.jaxpr, inner.consts, ins)
         elif all(_splittable(x) or np.ndim(x) == 0 for x in ins) and any(np.ndim(_raw(x)) > 0 for x in ins):
             if name in _ELEMENTWISE:
                 outs = [_elementwise(eqn.primitive, eqn.params, ins)]
@@ -204,16 +208,33 @@ def scalarized(fun):
     scalar entries: dot products become multiply-adds, `tanh` of a vector becomes
     scalar `tanh`s, and the whole controller fuses into one elementwise loop with
     the rest of the RK stage. Same operations and values up to the order of the
-    additions inside a dot product; differentiable like the original. Anything
-    it does not know (large arrays, control flow, custom derivatives) is passed
-    through unchanged.
+    additions inside a dot product. A `custom_jvp` function inside (the fast
+    `tanh`) is split through its primal. Anything else it does not know (large
+    arrays, control flow) is passed through unchanged.
+
+    The result is itself a `custom_jvp`: its values come from the split form, its
+    derivative from `fun` unsplit (with `fun`'s own custom derivatives), so that
+    under `grad` the linearised and transposed controller stay vector operations;
+    the backward pass of the split form was a far larger program, slower to compile
+    and to run.
     """
 
-    def wrapped(*args):
+    def split(*args):
         flat, tree = jax.tree.flatten(args)
         closed, shapes = jax.make_jaxpr(lambda *xs: fun(*jax.tree.unflatten(tree, xs)), return_shape=True)(*flat)
         outs = _eval_split(closed.jaxpr, closed.consts, flat)
         outs = [_as_array(x, v.aval) for x, v in zip(outs, closed.jaxpr.outvars)]
         return jax.tree.unflatten(jax.tree.structure(shapes), outs)
+
+    @jax.custom_jvp
+    def wrapped(*args):
+        return split(*args)
+
+    @wrapped.defjvp
+    def _jvp(primals, tangents):
+        # The values come from the split form; the derivative from the original function,
+        # whose linearisation and transpose stay vectors (and keep its custom derivatives).
+        _, out_tangents = jax.jvp(fun, primals, tangents)
+        return split(*primals), out_tangents
 
     return wrapped

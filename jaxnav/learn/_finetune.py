@@ -45,7 +45,6 @@ import optax
 
 from jaxnav._checks import check_count
 from jaxnav._errors import JaxnavError
-from jaxnav.learn._mlp import MLPController
 from jaxnav.runs._evaluate import evaluate, evaluate_arrays
 from jaxnav.sim._config import SimConfig, horizon_steps
 from jaxnav.sim._controllers import strong_leaves
@@ -108,17 +107,10 @@ class FinetuneConfig:
             raise JaxnavError(f"barrier: 'mean' or 'min', got {self.barrier!r}")
 
 
-# The loss is differentiated, so its rollout is built for `grad`: without the scalariser and,
-# for an MLP, with one tanh call per layer (`MLPController.per_unit`). The formulas are the
-# forward kernel's; split into scalars, their backward pass is a program several times larger.
+# The loss is differentiated: its rollout runs without the scalariser, whose split form pays
+# only in forward kernels (its derivative is the unsplit function's anyway, and the gradient
+# program of a split forward pass is larger and slower to compile).
 GRADIENT_OPTIONS = KernelOptions(scalarize=False)
-
-
-def gradient_form(controller):
-    """`controller` in the form its differentiated rollout uses (an MLP: `per_unit=False`)."""
-    if isinstance(controller, MLPController) and controller.per_unit:
-        return controller.replace(per_unit=False)
-    return controller
 
 
 def _barrier(c, margin, softness):
@@ -143,11 +135,11 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
         term is `w_clearance * barrier(min_t c)` instead of the mean.
     """
     robot = check_robot(robot)
-    dyn = episode_dynamics(ws1, gradient_form(controller), cfg, robot, GRADIENT_OPTIONS)
+    dyn = episode_dynamics(ws1, controller, cfg, robot, GRADIENT_OPTIONS)
     anchored = fc.w_anchor > 0
     if anchored and reference is None:
         raise JaxnavError("episode_loss: w_anchor > 0 needs a reference controller")
-    ref = gradient_form(jax.lax.stop_gradient(reference)) if anchored else None
+    ref = jax.lax.stop_gradient(reference) if anchored else None
     ref_field = episode_dynamics(ws1, ref, cfg, robot, GRADIENT_OPTIONS).field if anchored else None
     scene = dyn.scene
     dtype = scene.d0.dtype

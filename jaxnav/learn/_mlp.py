@@ -105,10 +105,6 @@ class MLPController:
             `jaxnav._fast.fastmath.tanh`): faster MLP rollouts, statuses equal to the
             float64 plain formulas on >= 99.9 % of episodes (tests/test_fastpath.py).
             False: `jaxnav.learn._nn.net_apply`, the plain formulas. Float64 is always plain.
-        per_unit: with `fast`, one `tanh` call per hidden unit, which the scalarised
-            simulation kernel fuses into its RK stage (the default); False: one call per
-            layer, same values, for differentiated programs without the scalariser
-            (fine-tuning's loss), which then compile and run several times faster.
     """
 
     ann1: Net
@@ -119,7 +115,6 @@ class MLPController:
     act1: tuple[str, str] = _static(("tanh", "tanh"))
     act2: tuple[str, str] = _static(("sigmoid", "sigmoid"))
     fast: bool = _static(True)
-    per_unit: bool = _static(True)
 
     def __post_init__(self):
         check_encoding(self.encoding)
@@ -133,7 +128,6 @@ class MLPController:
         object.__setattr__(self, "act2", _check_activations(self.act2, "act2"))
         check_flag(self.round_direction, "round_direction")
         check_flag(self.fast, "fast")
-        check_flag(self.per_unit, "per_unit")
 
     def features(self, obs: Observation) -> jax.Array:
         """The raw `[F]` input of both networks."""
@@ -142,12 +136,9 @@ class MLPController:
     def outputs(self, obs: Observation) -> tuple[jax.Array, jax.Array]:
         """`(y1, y2)`, the two networks' scalar outputs (y1 rounded if asked)."""
         x = self.features(obs)
-        if self.fast:
-            y1 = net_apply_fast(self.ann1, x, *self.act1, per_unit=self.per_unit)[0]
-            y2 = net_apply_fast(self.ann2, x, *self.act2, per_unit=self.per_unit)[0]
-        else:
-            y1 = net_apply(self.ann1, x, *self.act1)[0]
-            y2 = net_apply(self.ann2, x, *self.act2)[0]
+        apply = net_apply_fast if self.fast else net_apply
+        y1 = apply(self.ann1, x, *self.act1)[0]
+        y2 = apply(self.ann2, x, *self.act2)[0]
         if self.round_direction:
             y1 = jnp.round(y1)
         return y1, y2

@@ -272,7 +272,7 @@ def tanh_form(net: Net, hidden: str = "tanh", output: str = "tanh"):
     return out, acts, ((0.5, 0.5) if halved else (1.0, 0.0))
 
 
-def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh", per_unit: bool = True):
+def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh"):
     """`net_apply` through `tanh_form` and `jaxnav._fast.fastmath.tanh` for float32 inputs.
 
     Within `fastmath.TANH_MAX_ERROR` of `net_apply` per activation (the test suite
@@ -282,9 +282,6 @@ def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh", per_
         net: the network.
         x: raw inputs `[..., n_in]`.
         hidden, output: its activations.
-        per_unit: for a single input vector, one `tanh` call per unit (what the
-            scalarised simulation kernel fuses into its RK stage); False: one call on
-            the layer's vector, the smaller program under `grad`. Same values.
 
     Returns:
         `[..., n_out]`.
@@ -297,10 +294,7 @@ def net_apply_fast(net: Net, x, hidden: str = "tanh", output: str = "tanh", per_
     for (w, b), name in zip(layers, acts):
         h = dense(h, w, b)
         if name == "tanh":
-            # One call per unit for a single vector: `jaxnav._fast.scalarize.scalarized` passes a
-            # custom_jvp through whole, and a [m]-vector call would not fuse into the RK stage.
-            split = per_unit and h.ndim == 1
-            h = jnp.stack([fastmath.tanh(h[i]) for i in range(h.shape[0])]) if split else fastmath.tanh(h)
+            h = fastmath.tanh(h)
     return h if (a, c) == (1.0, 0.0) else a * h + c
 
 
