@@ -214,8 +214,8 @@ def scalarized(fun):
 
     The result is itself a `custom_jvp`: its values come from the split form, its
     derivative from `fun` unsplit (with `fun`'s own custom derivatives), so that
-    under `grad` the linearised and transposed controller stay vector operations;
-    the backward pass of the split form was a far larger program, slower to compile
+    under `grad` the linearised and transposed controller stay vector operations:
+    the backward pass of the split form is a far larger program, slower to compile
     and to run.
     """
 
