@@ -40,6 +40,14 @@ def test_benchmark_and_cache_commands_compile_without_it():
 
 
 def test_cache_command_reports_and_clears(tmp_path, capsys, monkeypatch):
+    from jaxnav.cli import _cache
+
+    # A cache JAX already has is the folder the commands use, so it is the one shown.
+    monkeypatch.setenv(ENV, str(tmp_path / "unused"))
+    monkeypatch.setattr(_cache, "_jax_cache_dir", lambda: str(tmp_path / "jax"))
+    code, out, _ = run(["cache"], capsys)
+    assert code == 0 and out.strip() == f"compilation cache: {tmp_path / 'jax'}: 0 programs, 0.0 MB"
+    monkeypatch.setattr(_cache, "_jax_cache_dir", lambda: None)
     monkeypatch.setenv(ENV, str(tmp_path))
     (tmp_path / "k1-cache").write_bytes(b"x" * 300_000)
     (tmp_path / "k2-cache").write_bytes(b"x" * 200_000)

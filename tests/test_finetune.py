@@ -13,8 +13,9 @@ from jaxnav.learn._mlp import MLPController
 from jaxnav.learn._nn import init_mlp, make_net
 
 
-# Width 3: tracing and compiling a gradient through the rollout grows with the number of
-# hidden units (the fast path writes one tanh per unit), and nothing here depends on the width.
+# Width 3: tracing and compiling the forward kernels (the validation's evaluations) grows with
+# the number of hidden units (the scalariser writes one tanh per unit), and nothing here
+# depends on the width.
 def _mlp(seed=0, width=3, encoding="relative"):
     k1, k2 = jax.random.split(jax.random.key(seed))
     return MLPController(

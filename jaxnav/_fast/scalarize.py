@@ -234,6 +234,7 @@ def scalarized(fun):
     def _jvp(primals, tangents):
         # The values come from the split form; the derivative from the original function,
         # whose linearisation and transpose stay vectors (and keep its custom derivatives).
+        # Its vector primal is computed too, as far as the tangents need it.
         _, out_tangents = jax.jvp(fun, primals, tangents)
         return split(*primals), out_tangents
 

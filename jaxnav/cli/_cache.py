@@ -1,7 +1,7 @@
 """`jaxnav cache`: the compiled programs the command line keeps between runs.
 
-Every `jaxnav` command is a new process, and XLA compiles each simulation kernel
-it calls anew, and for a small run most of the time goes there. So every command except
+Every `jaxnav` command is a new process in which XLA compiles each simulation kernel
+it calls, and for a small run most of the time goes there. So every command except
 `benchmark` (which measures compile times) points JAX's persistent compilation
 cache at one folder, and a later run with the same programs reads the
 executables back instead of compiling them. A cached executable is the one XLA
@@ -10,10 +10,10 @@ compiled, so the results are the same bits.
 The folder is `$JAXNAV_COMPILE_CACHE`, or `$XDG_CACHE_HOME/jaxnav/xla`
 (`~/.cache/jaxnav/xla` without `XDG_CACHE_HOME`); `JAXNAV_COMPILE_CACHE=off`
 turns the cache off. A cache that JAX already has (`JAX_COMPILATION_CACHE_DIR`)
-is used as it is. The folder grows by about 0.1 MB per compiled kernel and is
-never pruned: `jaxnav cache --clear` empties it. The library itself (`import
-jaxnav`) sets no JAX option; a notebook can turn JAX's cache on in the same way
-(`jax.config.update("jax_compilation_cache_dir", ...)`).
+is used as it is, and is then the folder `jaxnav cache` shows and clears. The folder
+grows by about 0.1 MB per compiled kernel and is never pruned: `jaxnav cache --clear`
+empties it. The library itself (`import jaxnav`) sets no JAX option; a notebook
+can turn JAX's cache on in the same way (`jax.config.update("jax_compilation_cache_dir", ...)`).
 """
 
 from __future__ import annotations
@@ -46,6 +46,17 @@ def cache_dir(environ=None) -> Path | None:
     return (Path(base) if base else Path.home() / ".cache") / "jaxnav" / "xla"
 
 
+def _jax_cache_dir():
+    """The folder of JAX's own persistent cache in this process, or None."""
+    return jax.config.jax_compilation_cache_dir
+
+
+def folder_in_use(environ=None) -> Path | None:
+    """The folder the commands compile into: a cache JAX already has, else `cache_dir()`."""
+    current = _jax_cache_dir()
+    return Path(current) if current else cache_dir(environ)
+
+
 def enable_compile_cache(environ=None) -> str | None:
     """Points JAX's persistent compilation cache at `cache_dir()`, for this process and its children.
 
@@ -60,7 +71,7 @@ def enable_compile_cache(environ=None) -> str | None:
         The folder in use, or None.
     """
     environ = os.environ if environ is None else environ
-    current = jax.config.jax_compilation_cache_dir
+    current = _jax_cache_dir()
     if current:
         return str(current)
     path = cache_dir(environ)
@@ -98,7 +109,7 @@ def add_parser(subparsers) -> None:
 
 def run(args) -> int:
     """The `cache` handler: prints the folder, its entries and size; `--clear` removes them."""
-    path = cache_dir()
+    path = folder_in_use()
     if path is None:
         print(f"compilation cache: off ({ENV}={os.environ.get(ENV)})")
         return 0

@@ -139,8 +139,9 @@ def episode_loss(ws1, controller, cfg: SimConfig, fc: FinetuneConfig, robot=None
     anchored = fc.w_anchor > 0
     if anchored and reference is None:
         raise JaxnavError("episode_loss: w_anchor > 0 needs a reference controller")
-    ref = jax.lax.stop_gradient(reference) if anchored else None
-    ref_field = episode_dynamics(ws1, ref, cfg, robot, GRADIENT_OPTIONS).field if anchored else None
+    ref_field = None
+    if anchored:
+        ref_field = episode_dynamics(ws1, jax.lax.stop_gradient(reference), cfg, robot, GRADIENT_OPTIONS).field
     scene = dyn.scene
     dtype = scene.d0.dtype
     rT = jnp.asarray(cfg.target_radius, dtype)

@@ -267,9 +267,10 @@ def scatter_rows_file(n: int, rows, dest, out: Path, scratch: Path) -> None:
     f = _NpyFile(out, n)
     try:
         _scatter(n, blocks, f.append, scratch, lambda lo, hi: f"{out}: the destinations are not a permutation")
-    finally:
-        if f.f is not None:
+    except BaseException:
+        if f.f is not None:  # the file is left as it is, without the row count's check
             f.f.close()
+        raise
     f.close()
 
 
