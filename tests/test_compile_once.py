@@ -123,9 +123,16 @@ def test_a_second_finetune_call_reuses_the_compiled_step():
     assert len(hist["loss"]) == 2 and all(np.isfinite(hist["loss"]))
     assert events == [], f"{len(events)} compilations in the second call"
     assert not np.array_equal(np.asarray(tuned.ann1.layers[0][0]), np.asarray(_mlp(1).ann1.layers[0][0]))
-    # An array-valued setting cannot be a static key: that call compiles a step of its own,
-    # with the same result.
-    as_array = dataclasses.replace(fc, iterations=2, lr=jax.numpy.asarray(fc.lr))
+
+
+@pytest.mark.slow  # two more compilations of the optimiser step
+def test_an_array_valued_finetune_setting_compiles_a_step_of_its_own():
+    """An array cannot be a static key: that call compiles a step of its own, with the same result."""
+    from jaxnav.learn import _finetune as ft
+
+    fc = ft.FinetuneConfig(iterations=2, batch=4, steps=16, window=8)
+    tuned, hist = ft.finetune(_mlp(1), jax.random.key(1), fc=fc, progress=False)
+    as_array = dataclasses.replace(fc, lr=jax.numpy.asarray(fc.lr))
     with count_compilations() as events:
         again, hist2 = ft.finetune(_mlp(1), jax.random.key(1), fc=as_array, progress=False)
     assert len(events) >= 1

@@ -64,7 +64,9 @@ def test_queue_equals_chunks_in_the_given_order(controller):
     assert not np.all(np.diff(queued["d0"]) >= 0)  # the given order is not a sorted one
 
 
-@pytest.mark.parametrize("steps", [1024, 1500], ids=["whole-blocks", "ragged-horizon"])
+@pytest.mark.parametrize(
+    "steps", [pytest.param(1024, marks=pytest.mark.slow), 1500], ids=["whole-blocks", "ragged-horizon"]
+)  # a horizon of whole blocks is the simpler case of the ragged one
 def test_few_lanes_refilled_many_times(steps):
     """4 lanes for 30 episodes: each lane runs several episodes one after the other, some time out."""
     ws = _ws(30, seed=7)

@@ -322,6 +322,7 @@ def _array_apf(ctl=None):
     return _ArrayAPF(ctl or jaxnav.APFController())
 
 
+@pytest.mark.slow  # two compilations after clearing the caches; the per-obstacle rows are checked above
 def test_array_reading_rollout_above_strided_max_matches_the_array_path(monkeypatch):
     """A controller reading the `[K]` arrays at 10 obstacles: the per-obstacle rows and the stored
     (eps, R) change no status and move the trajectories by float32 rounding only."""
@@ -351,7 +352,9 @@ def test_only_controllers_reading_the_obstacle_arrays_get_the_stored_eps():
     assert not robots._reads_obstacle_arrays(lambda obs: obs.R + 0.0 * obs.d, g, 2.0)
 
 
-@pytest.mark.parametrize("k, walls", [(5, False), (8, True), (20, False), (20, True)])
+@pytest.mark.parametrize(
+    "k, walls", [(5, False), (8, True), pytest.param(20, False, marks=pytest.mark.slow), (20, True)]
+)  # 20 with walls covers the chunked sum and the walls after it
 def test_obstacle_sums_in_the_reduction_equal_the_array_sums(k, walls):
     """`geometry(term=...)` adds an `obstacle_term` up inside the nearest-obstacle reduction (in
     chunks of SUM_CHUNK above it, walls last): the totals and their gradients equal the sums of

@@ -66,6 +66,7 @@ def optax_norm(tree):
     return jnp.sqrt(sum(jnp.sum(x**2) for x in jax.tree.leaves(tree)))
 
 
+@pytest.mark.slow  # three float64 compilations of the loss's gradient
 def test_truncation_changes_the_gradient_not_the_loss_and_remat_changes_neither():
     """Truncation cuts the graph at window starts: same forward value, a different (shorter-range) gradient.
 

@@ -64,6 +64,7 @@ def test_failures_selection_counts_every_failure():
         ft.finetune(_aware(), jax.random.key(0), select="best")
 
 
+@pytest.mark.slow  # end to end; the walls' gradient is checked above, the pool and validation in test_finetune.py
 def test_finetune_with_walls_on_the_suites_train_split(monkeypatch):
     monkeypatch.setattr(workspace, "SAMPLE_BLOCK", 64)
     names = ("default-8", "near-target")

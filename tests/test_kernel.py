@@ -76,6 +76,7 @@ def test_unroll_is_resolved_per_call():
     assert o.for_call(99, nested=False).replace(unroll=3) == o
 
 
+@pytest.mark.slow  # six more compilations of the rollout, one per switch
 def test_every_switch_gives_the_same_statuses_and_the_exact_ones_the_same_bits():
     ws = _ws(300, seed=1)
     ctl = jaxnav.TeacherController()

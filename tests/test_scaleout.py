@@ -41,6 +41,7 @@ def _equal_up_to_vector_width(a, b):
         np.testing.assert_allclose(np.asarray(a[k]), np.asarray(b[k]), rtol=2e-6, atol=1e-6, err_msg=k)
 
 
+@pytest.mark.slow  # a killed process; in-process resume is tested below, a killed CLI run in test_stream.py
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen(

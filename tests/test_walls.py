@@ -65,9 +65,10 @@ WALL_CONTROLLERS = {
     "mlp-relative": _mlp("relative"),
     "mlp-aware": _mlp("aware"),
 }
-# The arm with a network compiles the longest: those two run with `-m slow`. Each network
-# encoding meets the walls on the point robot, and the arm's walls reach every rule controller.
-SLOW_ON_THE_ARM = ("mlp-relative", "mlp-aware")
+# Each pair compiles a kernel of its own. The default run covers the three observation paths
+# (the rules, APF's pushes summed in the reduction, a network's inputs) on the point robot and
+# the arm's walls with the teacher; the other pairs run with `-m slow`.
+DEFAULT_PAIRS = {("point", "teacher"), ("point", "apf"), ("point", "mlp-aware"), ("arm", "teacher")}
 
 
 @pytest.mark.parametrize(
@@ -77,7 +78,7 @@ SLOW_ON_THE_ARM = ("mlp-relative", "mlp-aware")
             robot,
             ctl,
             id=f"{robot_id}-{name}",
-            marks=[pytest.mark.slow] if robot_id == "arm" and name in SLOW_ON_THE_ARM else [],
+            marks=[] if (robot_id, name) in DEFAULT_PAIRS else [pytest.mark.slow],
         )
         for robot_id, robot in (("point", None), ("arm", jaxnav.RPArm()))
         for name, ctl in WALL_CONTROLLERS.items()
