@@ -109,6 +109,17 @@ def test_saved_instants_and_freezing(sampled_ws, cfg, teacher_out):
     assert np.all(np.asarray(out.time)[reached] <= cfg.steps * cfg.dt)
 
 
+def test_saved_times_are_one_rounded_product_inside_and_outside_jit(free_ws, cfg):
+    """`times[i] = float(i * every) * dt`: the step count is exact, the product with dt rounds once."""
+    short = cfg.replace(dt=0.0137, steps=777, save_every=7)  # dt and the counts where reassociation rounds otherwise
+    plain = np.asarray(jaxnav.rollout(free_ws, jaxnav.StraightController(), short).times)
+    nested = np.asarray(jax.jit(lambda c: jaxnav.rollout(free_ws, jaxnav.StraightController(), c).times)(short))
+    expected = (np.arange(777 // 7 + 1) * 7).astype(np.float32) * np.float32(0.0137)
+    assert plain.dtype == nested.dtype == np.float32
+    np.testing.assert_array_equal(plain, expected)
+    np.testing.assert_array_equal(nested, expected)
+
+
 def test_timeout_when_steps_are_too_short(free_ws, cfg):
     short = cfg.replace(steps=200, save_every=0)  # 10 s, well below every t*; keep only start and end
     out = jaxnav.rollout(free_ws, jaxnav.StraightController(), short)

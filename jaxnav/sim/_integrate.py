@@ -1006,7 +1006,14 @@ def smallest_radius(ws: Workspace, robot=None) -> float | None:
 
 
 def _rollout_impl(ws, controller, cfg, robot, remat=False, options=DEFAULT_OPTIONS):
-    return simulate(tuple(ws), controller, cfg, robot, trajectory=True, remat=remat, options=options)
+    out = simulate(tuple(ws), controller, cfg, robot, trajectory=True, remat=remat, options=options)
+    # The saved instants' times, computed in the kernel (outside it each new length would
+    # compile small programs of its own). The step counts are exact integers, so each time
+    # is one rounded product with dt, the same inside and outside a user's jit.
+    every = cfg.save_every or cfg.steps
+    steps_done = (jnp.arange(saved_instants(cfg)) * every).astype(ws.start.dtype)
+    times = steps_done * jnp.asarray(cfg.dt, ws.start.dtype)
+    return {**out, "times": times}
 
 
 _ROLLOUT_STATIC = ("remat", "options")
@@ -1070,6 +1077,4 @@ def rollout(
     else:
         opts = options.for_call(ws.batch_size, nested=False)
         out = rollout_kernel(options)(ws, controller, cfg, robot, remat=remat, options=opts)
-    every = cfg.save_every or cfg.steps
-    times = jnp.arange(saved_instants(cfg), dtype=ws.start.dtype) * every * jnp.asarray(cfg.dt, ws.start.dtype)
-    return RolloutOutput(times=times, **out)
+    return RolloutOutput(**out)

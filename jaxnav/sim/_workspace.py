@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -407,18 +408,31 @@ _sample_round_jit = jax.jit(_sample_round, static_argnums=(1, 2, 3))
 SAMPLE_BLOCK = 4096
 
 
-def _sample_block(key: jax.Array, c: WorkspaceConfig, arm_t) -> list:
+@jax.jit
+def _merge_round(arrays: tuple, ok, redo: tuple, ok_r):
+    """The rows that failed so far and fit in this round, taken from it; returns `(arrays, ok)`."""
+    take = ~ok & ok_r
+    arrays = tuple(jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b, a) for a, b in zip(arrays, redo))
+    return arrays, ok | ok_r
+
+
+@partial(jax.jit, static_argnames=("take", "size", "dtype"))
+def _finish_block(arrays: tuple, *, take: int, size: tuple, dtype) -> Workspace:
+    """The first `take` rows of a drawn block, as a `Workspace` in `dtype`, in one program."""
+    start, target, centers, radii, mask = (a[:take] for a in arrays)
+    cast = (x.astype(dtype) for x in (start, target, centers, radii))
+    return Workspace(*cast, mask, jnp.broadcast_to(jnp.asarray(size, dtype), (take, 2)))
+
+
+def _sample_block(key: jax.Array, c: WorkspaceConfig, arm_t) -> tuple:
     arrays, ok = _sample_round_jit(jax.random.fold_in(key, 0), SAMPLE_BLOCK, c, arm_t)
-    arrays = list(arrays)
+    arrays = tuple(arrays)
     for r in range(1, c.max_rounds):
-        bad = ~ok
-        if not bool(bad.any()):
+        if bool(np.all(np.asarray(ok))):
             break
         redo, ok_r = _sample_round_jit(jax.random.fold_in(key, r), SAMPLE_BLOCK, c, arm_t)
-        take = bad & ok_r
-        arrays = [jnp.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b_, a) for a, b_ in zip(arrays, redo)]
-        ok = ok | ok_r
-    return arrays, ok
+        arrays, ok = _merge_round(arrays, ok, tuple(redo), ok_r)
+    return arrays, np.asarray(ok)
 
 
 def sample_workspaces(
@@ -484,11 +498,7 @@ def _workspace_blocks(key: jax.Array, n: int, c: WorkspaceConfig, robot):
                 + (", or targets and starts that fit the arm's reach" if reach is not None else "")
                 + ")"
             )
-        start, target, centers, radii, mask = (a[:take] for a in arrays)
-        size = jnp.broadcast_to(jnp.asarray(c.size, dtype), (take, 2))
-        yield Workspace(
-            start.astype(dtype), target.astype(dtype), centers.astype(dtype), radii.astype(dtype), mask, size
-        )
+        yield _finish_block(arrays, take=take, size=tuple(float(v) for v in c.size), dtype=np.dtype(dtype))
 
 
 def iter_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, shares: int = 1, robot=None):
