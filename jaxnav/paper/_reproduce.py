@@ -233,10 +233,15 @@ def _flat_rows(rows: list) -> list:
 
 def _lyapunov_rate(ws1, cfg: SimConfig, positions):
     """`dL/dt = grad L . f` (by `jax.jvp`) and `eps` at saved positions `[S, 2]` of one teacher episode."""
+    dl, eps = _lyapunov_rate_jit(tuple(leaf[0] for leaf in ws1), cfg, positions)
+    return np.asarray(dl, np.float64), np.asarray(eps, np.float64)
+
+
+@jax.jit  # one program; run op by op, each operation of the controller compiled one of its own
+def _lyapunov_rate_jit(ws1: tuple, cfg: SimConfig, positions):
     from jaxnav.sim._integrate import episode_dynamics
     from jaxnav.sim._robots import PointMass, cartesian_velocity
 
-    ws1 = tuple(leaf[0] for leaf in ws1)
     scene = episode_dynamics(ws1, TeacherController(), cfg, PointMass()).scene  # as the rollout builds it
     target, d0 = scene.target, scene.d0
 
@@ -248,8 +253,7 @@ def _lyapunov_rate(ws1, cfg: SimConfig, positions):
         vel, aux = cartesian_velocity(p, scene, TeacherController())
         return jax.jvp(lyap, (p,), (vel,))[1], aux.eps
 
-    dl, eps = jax.vmap(rate)(positions)
-    return np.asarray(dl, np.float64), np.asarray(eps, np.float64)
+    return jax.vmap(rate)(positions)
 
 
 def check_claims(key, cfg: SimConfig, n: int, out: Path, log) -> dict:
