@@ -413,7 +413,7 @@ def _validate(params, groups, x_val, y_val, acts, metric, chunk):
     for lo in range(0, n, chunk):
         hi = min(n, lo + chunk)
         if lo == 0 and hi == n:
-            xs, ys, w = x_val, y_val, jnp.ones((n,), jnp.float32)
+            xs, ys, w = x_val, y_val, jnp.asarray(np.ones(n, np.float32))  # a transfer, not a program per n
         else:
             idx = np.arange(lo, lo + chunk)
             w = jnp.asarray((idx < hi).astype(np.float32))
