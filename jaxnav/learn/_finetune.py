@@ -107,9 +107,9 @@ class FinetuneConfig:
             raise JaxnavError(f"barrier: 'mean' or 'min', got {self.barrier!r}")
 
 
-# The loss is differentiated: its rollout runs without the scalariser, whose split form pays
-# only in forward kernels (its derivative is the unsplit function's anyway, and the gradient
-# program of a split forward pass is larger and slower to compile).
+# The loss is differentiated, so its rollout runs without the scalariser: under `grad`,
+# `scalarized` computes the values from the split form and the derivative from the unsplit
+# function, evaluating the controller twice; the split form pays only in forward kernels.
 GRADIENT_OPTIONS = KernelOptions(scalarize=False)
 
 

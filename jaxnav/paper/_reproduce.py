@@ -237,7 +237,7 @@ def _lyapunov_rate(ws1, cfg: SimConfig, positions):
     return np.asarray(dl, np.float64), np.asarray(eps, np.float64)
 
 
-@jax.jit  # one program; run op by op, each operation of the controller compiled one of its own
+@jax.jit  # one program: run op by op, each of the controller's operations would compile one of its own
 def _lyapunov_rate_jit(ws1: tuple, cfg: SimConfig, positions):
     from jaxnav.sim._integrate import episode_dynamics
     from jaxnav.sim._robots import PointMass, cartesian_velocity

@@ -426,12 +426,11 @@ def _finish_block(arrays: tuple, *, take: int, size: tuple, dtype) -> Workspace:
 
 def _sample_block(key: jax.Array, c: WorkspaceConfig, arm_t) -> tuple:
     arrays, ok = _sample_round_jit(jax.random.fold_in(key, 0), SAMPLE_BLOCK, c, arm_t)
-    arrays = tuple(arrays)
     for r in range(1, c.max_rounds):
         if bool(np.all(np.asarray(ok))):
             break
         redo, ok_r = _sample_round_jit(jax.random.fold_in(key, r), SAMPLE_BLOCK, c, arm_t)
-        arrays, ok = _merge_round(arrays, ok, tuple(redo), ok_r)
+        arrays, ok = _merge_round(arrays, ok, redo, ok_r)
     return arrays, np.asarray(ok)
 
 
@@ -498,7 +497,7 @@ def _workspace_blocks(key: jax.Array, n: int, c: WorkspaceConfig, robot):
                 + (", or targets and starts that fit the arm's reach" if reach is not None else "")
                 + ")"
             )
-        yield _finish_block(arrays, take=take, size=tuple(float(v) for v in c.size), dtype=np.dtype(dtype))
+        yield _finish_block(arrays, take=take, size=c.size, dtype=dtype)
 
 
 def iter_workspaces(key: jax.Array, n: int, config: WorkspaceConfig | None = None, *, shares: int = 1, robot=None):
