@@ -82,11 +82,16 @@ def test_every_switch_gives_the_same_statuses_and_the_exact_ones_the_same_bits()
     ctl = jaxnav.TeacherController()
     ref = jaxnav.rollout(ws, ctl, CFG)
     assert ref.status.shape == (300,)
-    exact = {"store": "divide", "unroll": 1}
-    approximate = {"store_none": "none", "pack": False, "scalarize": False, "vector_width": None}
-    for field, value in {**exact, **approximate}.items():
-        name = "store" if field == "store_none" else field
-        out = jaxnav.rollout(ws, ctl, CFG, options=KernelOptions(**{name: value}))
+    # Unrolling applies from `unroll_min_batch` episodes: 1 makes these 300 unroll.
+    exact = {"store": dict(store="divide"), "unroll": dict(unroll=2, unroll_min_batch=1)}
+    approximate = {
+        "store_none": dict(store="none"),
+        "pack": dict(pack=False),
+        "scalarize": dict(scalarize=False),
+        "vector_width": dict(vector_width=None),
+    }
+    for field, changes in {**exact, **approximate}.items():
+        out = jaxnav.rollout(ws, ctl, CFG, options=KernelOptions(**changes))
         np.testing.assert_array_equal(np.asarray(out.status), np.asarray(ref.status), err_msg=field)
         for f in ("positions", "time", "path_length", "min_clearance", "final_distance", "max_abs_eps"):
             a, b = np.asarray(getattr(out, f)), np.asarray(getattr(ref, f))

@@ -25,9 +25,8 @@ static argument every entry point passes down; each measured, see `jaxnav.bench`
 - `sin`/`cos`/`atan2` are the polynomials of `jaxnav._fast.fastmath` in float32;
 - the controller runs through `jaxnav._fast.scalarize.scalarized`;
 - large batches are cut into chunks that keep the obstacle arrays in cache;
-- at top level the time loop is unrolled (`KernelOptions.unroll`: fewer loop
-  iterations and buffer hand-overs, with the same bits), and the kernels carry
-  per-computation XLA options (`KernelOptions.compiler_options`).
+- the kernels carry per-computation XLA options (`KernelOptions.compiler_options`),
+  and `KernelOptions.unroll` can unroll the time loop (same bits; off by default).
 """
 
 from __future__ import annotations

@@ -36,11 +36,11 @@ class KernelOptions:
             (several GPUs, or CPU devices from `jaxnav.runs.set_cpu_devices`); `1`:
             run on one device.
         unroll: RK4 steps per iteration of the time loop in top-level calls on at
-            least `unroll_min_batch` episodes (fewer loop iterations and buffer
-            hand-overs). Calls nested in a user's `jit` or `grad` and smaller batches
-            run one step per iteration: inside checkpointed blocks unrolling slows the
-            backward pass and lengthens its compilation, and for small batches the
-            longer compilation outweighs the faster loop.
+            least `unroll_min_batch` episodes. The default, one, compiles each step
+            once: on XLA CPU two steps per iteration ran no faster and compiled each
+            kernel 20-45 % longer. Calls nested in a user's `jit` or `grad` and
+            smaller batches always run one step per iteration: inside checkpointed
+            blocks unrolling slows the backward pass and lengthens its compilation.
         unroll_min_batch: the smallest batch (episodes per compiled call) that is unrolled.
         vector_width: `xla_cpu_prefer_vector_width` of the top-level kernels, in bits
             (512 uses AVX-512 where the CPU has it); None leaves XLA's default.
@@ -52,7 +52,7 @@ class KernelOptions:
     pack: bool = True
     scalarize: bool = True
     devices: str | int = "auto"
-    unroll: int = 2
+    unroll: int = 1
     unroll_min_batch: int = 4096
     vector_width: int | None = 512
     region_copy_insertion: bool = True
