@@ -25,8 +25,16 @@ import jaxnav
 CACHE_MIN_COMPILE_SECS = "0.2"
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--with-slow",
+        action="store_true",
+        help="also run the heavy cases marked slow (the default selection, -m 'not slow', skips them)",
+    )
+
+
 def pytest_configure(config):
-    """One persistent XLA compilation cache for the whole run, in a fresh temporary folder.
+    """`--with-slow`, then one persistent XLA compilation cache for the whole run, in a fresh temporary folder.
 
     The two xdist workers, the subprocesses the CLI tests start and the notebook kernels
     compile many of the same programs; with the cache each is compiled once per run and
@@ -35,6 +43,8 @@ def pytest_configure(config):
     subprocesses inherit; a folder set by the caller is used as it is. The folder starts
     empty, so a run from a clean clone pays every compilation once.
     """
+    if config.getoption("with_slow") and config.option.markexpr == "not slow":
+        config.option.markexpr = ""  # every test: the default suite and the slow cases
     if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
         path = tempfile.mkdtemp(prefix="jaxnav-tests-xla-cache-")
         os.environ["JAX_COMPILATION_CACHE_DIR"] = path

@@ -64,6 +64,7 @@ def _joint_vs_cartesian(dt: float, controller, n: int = 6):
     return joint, cart
 
 
+@pytest.mark.slow  # float64 compilations; the float32 teacher case below is the default one
 def test_joint_space_matches_cartesian_integration_float64():
     """Eq. (4) integrated in (r, psi) and mapped through the forward kinematics follows eq. (3)."""
     with jax.enable_x64(True):
@@ -130,6 +131,7 @@ def test_joint_limit_status():
     assert summary.joint_limit_rate == 1.0
 
 
+@pytest.mark.slow  # one arm kernel per controller
 def test_every_controller_runs_on_the_arm():
     arm = jaxnav.RPArm(r1=5.0, r_max=30.0)
     ws = jaxnav.sample_workspaces(jax.random.key(1), 32, robot=arm)

@@ -782,6 +782,7 @@ def test_rule_controllers_accept_their_limits():
     _mlp().replace(eps_max=2.0)  # a fine-tuned turn scale may exceed pi/2: the turn is clipped
 
 
+@pytest.mark.slow  # vmap, grad and jit of the rollout, each compiled
 def test_traced_eps_max_vmap_grad_and_jit_compile_once():
     # An obstacle just off the straight path, within reach of the horizon, so eps_max matters.
     ws = jaxnav.make_workspaces([[5.0, 12.5]], [[25.0, 12.5]], [[[10.0, 12.8]]], [[1.5]])

@@ -38,6 +38,7 @@ def evaluate_subprocess(tmp_path_factory):
         proc.communicate()
 
 
+@pytest.mark.slow  # the CLI's evaluate with its chunking; the other evaluate tests here keep one chunk
 def test_evaluate_auto_horizon_and_chunks(tmp_path, capsys):
     out = tmp_path / "auto"
     argv = ["evaluate", "--controller", "apf", "--eps-max", "1.2", "--n", "16", "--obstacles", "0:3", "--seed", "5"]
@@ -58,6 +59,7 @@ def test_evaluate_auto_horizon_and_chunks(tmp_path, capsys):
     assert "success rate" in stdout
 
 
+@pytest.mark.slow  # the arm's kernels from the CLI; the arm's evaluation is tested in test_arm.py
 def test_evaluate_arm_quiet(tmp_path, capsys):
     out = tmp_path / "arm"
     argv = ["evaluate", "--robot", "arm", "--r1", "4", "--r-max", "28", "--base", "1,1", "--n", "8"]

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 from _cli import run
 
 from jaxnav.cli import _main as cli
@@ -64,6 +65,7 @@ def test_cache_command_reports_and_clears(tmp_path, capsys, monkeypatch):
     assert code == 0 and out.startswith("compilation cache: off")
 
 
+@pytest.mark.slow  # two CLI processes
 def test_a_rerun_reads_its_kernels_back(tmp_path):
     """Two `jaxnav evaluate` processes on a fresh cache folder: the first writes the
     kernels, the second compiles none of them again and writes the same episodes."""

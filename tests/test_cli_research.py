@@ -83,6 +83,7 @@ SWEEP = ["sweep", "--controllers", "teacher,apf", "--v0", "2,3", "--obstacles", 
 SWEEP += ["--n", "16", "--seed", "0", "--steps", "800", "--heatmap", "obstacles,v0"]
 
 
+@pytest.mark.slow  # a sweep end to end; the next test sweeps more axes
 def test_sweep_writes_csv_and_plots_and_reruns_skip_everything(tmp_path, capsys):
     out = tmp_path / "sweep"
     code, stdout, err = run([*SWEEP, "--out", out], capsys)
@@ -151,6 +152,7 @@ def test_sweep_arm(tmp_path, capsys):
 # ----------------------------------------------------------------------------- evaluate: resume, shares
 
 
+@pytest.mark.slow  # resume from the CLI; in-process resume is tested in test_scaleout.py
 def test_evaluate_resume_rerun_gives_the_same_summary(tmp_path, capsys):
     out = tmp_path / "resumed"
     code, stdout, err = run([*SHARED, "--resume", "--out", out], capsys)
@@ -215,6 +217,7 @@ def test_evaluate_and_sweep_the_mlp_controller(tiny_net, tmp_path, capsys):
     assert [(r["controller"], r["v0"]) for r in rows] == [("mlp", 2.0), ("mlp", 3.0)]
 
 
+@pytest.mark.slow  # fine-tuning end to end from the CLI
 def test_finetune_writes_its_files(tiny_net, tmp_path, capsys):
     from jaxnav.learn._netfile import load_mlp
 

@@ -112,6 +112,7 @@ def test_top_level_rollout_equals_nested_rollout():
         )
 
 
+@pytest.mark.slow  # two fine-tuning runs; the rollout and evaluate cases above count compilations in the default run
 def test_a_second_finetune_call_reuses_the_compiled_step():
     """`finetune` compiles its optimiser step once per setting: new weights, seed or iteration count reuse it."""
     from jaxnav.learn import _finetune as ft

@@ -305,6 +305,7 @@ def _gymnax_step(env):
     return lambda k, s, a, p: Environment.step(env, k, s, a, p)
 
 
+@pytest.mark.slow  # compiles gymnax's wrapper and ours; the auto-reset state is checked above
 def test_auto_reset_step_is_gymnax_step_bit_for_bit():
     env = NavEnv(jaxnav.Workspace(*(jnp.concatenate(c) for c in zip(POINT_WS, SIDE_WS))), CFG)
     p = env.default_params.replace(max_steps_in_episode=3)  # truncations every third step

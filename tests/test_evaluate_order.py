@@ -111,6 +111,7 @@ def test_no_episode_reaches_its_target_before_the_obstacle_free_time():
         assert np.all(out["time"][reached] >= out["t_star"][reached] * (1 - 1e-4))
 
 
+@pytest.mark.slow  # the arm's second driver; the point robot's queue is checked above
 def test_queue_equals_chunks_for_the_arm():
     arm = jaxnav.RPArm(r1=5.0, r_max=30.0, base=(0.0, 0.0))
     ws = jaxnav.sample_workspaces(jax.random.key(4), 24, jaxnav.WorkspaceConfig(n_obstacles=(2, 5)), robot=arm)

@@ -5,8 +5,8 @@ and rationals for float32 inputs. These tests check each documented bound on den
 grids and by hypothesis, exactness in float64, the derivatives, the fused
 observation against the textbook formulas, the MLP's `tanh_form` against the
 plain network, and finally that the float32 fast path ends 10,000 episodes with
-the same status as the plain float64 formulas on at least 99.9 % of them (for the
-teacher 2,000 in the default run, 10,000 with `-m slow`): for
+the same status as the plain float64 formulas on at least 99.9 % of them (the
+10,000-episode checks are marked slow; the default run checks the teacher on 2,000): for
 the teacher a NumPy implementation of the same step
 (`jaxnav.bench.numpy_teacher_run`), for a trained MLP controller the plain
 networks (`fast=False`) in float64.
@@ -418,9 +418,10 @@ def test_obstacle_sums_in_the_reduction_equal_the_array_sums(k, walls):
 
 
 # The NumPy reference dominates the teacher's check and the float64 evaluation the MLP's:
-# the 10,000-episode checks run with `-m slow`, the default run checks the same bound on
-# 2,000 episodes (at most two disagreements).
+# the 10,000-episode checks are marked slow; the default run checks the teacher's bound on
+# 2,000 episodes (at most two disagreements), APF's and the MLP's only the slow run.
 EPISODES = [2_000, pytest.param(10_000, marks=pytest.mark.slow)]
+SLOW_EPISODES = [pytest.param(10_000, marks=pytest.mark.slow)]
 
 
 @pytest.mark.parametrize("n", EPISODES)
@@ -440,7 +441,7 @@ def test_fast_float32_statuses_match_plain_float64_numpy(n):
     np.testing.assert_allclose(np.asarray(fast.time)[both], plain["time"][both], rtol=1e-3)
 
 
-@pytest.mark.parametrize("n", EPISODES)
+@pytest.mark.parametrize("n", SLOW_EPISODES)
 def test_fast_float32_apf_statuses_match_plain_float64(n):
     """APF with its pushes summed in the obstacle reduction, against the same formulas in float64
     summed over the `[K]` arrays."""
@@ -461,7 +462,7 @@ def _to64(tree):
     )
 
 
-@pytest.mark.parametrize("n", EPISODES)
+@pytest.mark.parametrize("n", SLOW_EPISODES)
 def test_fast_float32_mlp_statuses_match_plain_float64(n):
     ctl, _ = load_mlp(TRAINED_MLP)  # a trained controller (relative encoding, width 32)
     assert ctl.fast

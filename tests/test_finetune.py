@@ -101,6 +101,7 @@ def test_truncation_changes_the_gradient_not_the_loss_and_remat_changes_neither(
 FC = ft.FinetuneConfig(iterations=3, batch=8, steps=60, window=20, lr=0.05)
 
 
+@pytest.mark.slow  # a fine-tuning run; its gradient is checked above
 def test_finetune_updates_only_network_weights():
     ctl = _mlp(1)
     fc = FC
@@ -133,6 +134,7 @@ def test_validation_selects_an_iterate_and_never_worse_than_the_start():
         ft.finetune(ctl, jax.random.key(0), fc=fc, val=sets[:1], val_every=0, progress=False)
 
 
+@pytest.mark.slow  # a fine-tuning run with the anchor term
 def test_anchor_term_is_zero_at_the_start_and_grows_with_the_change():
     ws = tuple(_ws())
     cfg = jaxnav.SimConfig(dt=0.1, steps=60, save_every=0)
@@ -222,6 +224,7 @@ def test_min_barrier_is_the_barrier_of_the_closest_approach():
         dataclasses.replace(fc, w_time=-1.0).check()
 
 
+@pytest.mark.slow  # one fine-tuning run per mask
 def test_tune_masks_move_only_what_they_name():
     ctl = jaxnav.strong_leaves(_mlp(3))
     fc = ft.FinetuneConfig(iterations=3, batch=8, steps=40, window=20, lr=1e-2, margin=3.0)

@@ -25,6 +25,7 @@ def _aware(seed=0, width=3):
     return MLPController(make_net(init_mlp(k1, (4, width, 1))), make_net(init_mlp(k2, (4, width, 1))), encoding="aware")
 
 
+@pytest.mark.slow  # float64 compilations of the walled loss and its gradient
 def test_gradient_through_the_walls_matches_finite_differences_float64():
     with jax.enable_x64(True):
         ctl = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), _aware())

@@ -167,6 +167,7 @@ def kernel_calls(monkeypatch):
     return calls
 
 
+@pytest.mark.slow  # every evaluation entry point once
 def test_every_evaluation_entry_point_runs_the_one_kernel(kernel_calls, tmp_path):
     from jaxnav.learn import _finetune
     from jaxnav.runs import _distributed
@@ -199,6 +200,7 @@ def test_every_evaluation_entry_point_runs_the_one_kernel(kernel_calls, tmp_path
     assert kernel_calls[-1] is None
 
 
+@pytest.mark.slow  # a sweep per controller; test_sweep.py counts a sweep's compilations
 def test_sweep_counts_the_compilations_of_the_kernel_it_runs():
     ctls = {"teacher": jaxnav.TeacherController(), "apf": jaxnav.APFController()}
     kw = dict(n=8, ws_config=WS_CONFIG, steps=64, chunk_size=8, progress=False)
@@ -314,6 +316,7 @@ def test_arm_keyword_still_works_with_a_deprecation_warning():
     np.testing.assert_array_equal(np.asarray(_ws(8, robot=jaxnav.PointMass()).start), np.asarray(_ws(8).start))
 
 
+@pytest.mark.slow  # arm kernels for both entry points
 def test_arm_evaluate_and_rollout_agree_through_the_protocol():
     arm = jaxnav.RPArm(r1=4.0, r_max=25.0, base=(2.0, 1.0))
     ws = _ws(20, seed=8, robot=arm)

@@ -79,6 +79,7 @@ def test_turn_is_clipped_to_half_pi_only_beyond_it():
     assert float(g) == pytest.approx(-0.99 * 0.99, rel=1e-5)
 
 
+@pytest.mark.slow  # MLP kernels for both robots and both entry points
 def test_rollout_evaluate_and_arm():
     ws = jaxnav.make_workspaces(
         [[3.0, 5.0], [6.0, 20.0]], [[20.0, 8.0], [22.0, 6.0]], [[[12.0, 7.0]], [[14.0, 13.0]]], [[2.0], [1.5]],
@@ -124,6 +125,7 @@ def _episode_loss(c, ws1, cfg):
 _value_and_grad = jax.jit(jax.value_and_grad(_episode_loss, has_aux=True))
 
 
+@pytest.mark.slow  # float64 finite differences; a gradient through the MLP is checked in test_finetune.py
 def test_rollout_gradient_matches_finite_differences():
     with jax.enable_x64(True):
         ws, cfg, ctl = _grad_setup()
@@ -151,6 +153,7 @@ def test_rollout_gradient_matches_finite_differences():
             assert ad == pytest.approx(fd, rel=1e-5, abs=1e-8)
 
 
+@pytest.mark.slow  # a second gradient compilation; a gradient through the MLP is checked in test_finetune.py
 def test_gradient_through_the_batched_rollout():
     """`jax.grad` of the public `jaxnav.rollout` gives the episode's gradient."""
     with jax.enable_x64(True):

@@ -14,11 +14,12 @@ def test_there_are_notebooks():
     assert {p.stem for p in NOTEBOOKS} >= {"01_quickstart", "02_reproduce_paper", "03_finetune"}
 
 
-# The reproduce notebook runs the whole pipeline (about two minutes) and the fine-tuning one
-# about 30 s of training; the default run covers the pipeline with `tests/test_reproduce.py`'s
-# tiny preset and fine-tuning with `tests/test_finetune.py` and the CLI's `finetune` test, and
-# these two notebooks run with -m slow.
-HEAVY = {"02_reproduce_paper", "03_finetune"}
+# The notebooks are marked slow: the reproduce notebook runs the whole pipeline (about two
+# minutes), the fine-tuning one about 30 s of training and the quick start 30 s of
+# simulations and plots. The default run covers the pipeline with `tests/test_reproduce.py`'s
+# tiny preset, fine-tuning with `tests/test_finetune.py`, and the quick start's calls with
+# the API tests.
+HEAVY = {"01_quickstart", "02_reproduce_paper", "03_finetune"}
 
 
 @pytest.mark.parametrize(

@@ -107,6 +107,7 @@ def test_stall_world_paper_rules_stop_short_target_aware_rules_reach(tmp_path):
     assert save_figure(fig, tmp_path / "stall.png").stat().st_size > 1000
 
 
+@pytest.mark.slow  # the quick preset's rules section
 def test_rules_section_of_the_quick_preset_rates_theorem1_in_two_halves():
     pr = reproduce.PRESETS["quick"]
     entries = {k: v for k, v in reproduce.suite_entries({}, None).items() if k in ("paper teacher", "improved teacher")}

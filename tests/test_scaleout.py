@@ -128,6 +128,7 @@ def test_resume_in_process_and_mismatch_refused(tmp_path):
         evaluate_resumable(ws, jaxnav.TeacherController(), cfg, run_dir=tmp_path, chunk_size=8)
 
 
+@pytest.mark.slow  # a subprocess with four host devices
 def test_four_host_devices_equal_one(tmp_path):
     out = tmp_path / "four.npz"
     r = subprocess.run(

@@ -143,6 +143,7 @@ def _literal_vs_corrected(n, seed):
     return corrected, literal
 
 
+@pytest.mark.slow  # 256 episodes of two controllers, a study rather than a unit
 def test_literal_rule3_collides_far_more_often():
     """8 random disks in 30 x 25: the literal rule collides much more often."""
     corrected, literal = _literal_vs_corrected(256, 11)

@@ -359,6 +359,7 @@ def tiny_net(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow  # the suite command end to end; the suites are evaluated in-process above
 def test_cli_suite_end_to_end(tmp_path, capsys, tiny_net):
     out = tmp_path / "run"
     argv = ["suite", "--controllers", "paper", "--mlp", f"net={tiny_net}+walls", "--suites", "default-8"]

@@ -256,6 +256,7 @@ def test_rollout_detects_a_step_over_an_obstacle():
         assert int(jaxnav.rollout(ws, jaxnav.StraightController(), cfg).status[0]) == S.TIMEOUT
 
 
+@pytest.mark.slow  # one compilation per dt
 def test_straight_statuses_do_not_depend_on_dt():
     # The straight controller's path is the same segment at every dt, so its statuses must be too.
     ws = jaxnav.sample_workspaces(jax.random.key(0), 400)

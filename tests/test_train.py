@@ -134,6 +134,7 @@ def test_tiny_net_learns_simple_set(optimizer, lr):
     assert _accuracy(untrained.network(0), xv, yv) < 0.6
 
 
+@pytest.mark.slow  # trains every sweep entry alone as well
 def test_sweep_entries_equal_single_trainings_and_pad_widths():
     x, y = _three_class_set(1200, 0)
     cfg = TrainConfig(epochs=2, batch_size=32, lr=3e-3, schedule="constant")

@@ -14,6 +14,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 SCRIPT = textwrap.dedent(
     """
     import json, sys
@@ -92,6 +94,7 @@ SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # draws every figure once
 def test_figures_leave_the_backend_and_pyplot_alone(tmp_path):
     run = subprocess.run(
         [sys.executable, "-c", SCRIPT, str(tmp_path)],

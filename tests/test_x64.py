@@ -50,7 +50,7 @@ def _digest(x64: bool, draws) -> list[str]:
 @pytest.mark.parametrize(
     "draws",
     [
-        pytest.param(("uniform", "gap-row"), id="uniform-and-gap-row"),
+        pytest.param(("uniform", "gap-row"), id="uniform-and-gap-row", marks=pytest.mark.slow),
         pytest.param(("arm", "clusters", "near-target"), id="arm-clusters-near-target", marks=pytest.mark.slow),
     ],
 )
