@@ -421,7 +421,6 @@ def test_obstacle_sums_in_the_reduction_equal_the_array_sums(k, walls):
 # the 10,000-episode checks are marked slow; the default run checks the teacher's bound on
 # 2,000 episodes (at most two disagreements), APF's and the MLP's only the slow run.
 EPISODES = [2_000, pytest.param(10_000, marks=pytest.mark.slow)]
-SLOW_EPISODES = [pytest.param(10_000, marks=pytest.mark.slow)]
 
 
 @pytest.mark.parametrize("n", EPISODES)
@@ -441,10 +440,11 @@ def test_fast_float32_statuses_match_plain_float64_numpy(n):
     np.testing.assert_allclose(np.asarray(fast.time)[both], plain["time"][both], rtol=1e-3)
 
 
-@pytest.mark.parametrize("n", SLOW_EPISODES)
-def test_fast_float32_apf_statuses_match_plain_float64(n):
+@pytest.mark.slow  # 10,000 episodes, evaluated again in float64
+def test_fast_float32_apf_statuses_match_plain_float64():
     """APF with its pushes summed in the obstacle reduction, against the same formulas in float64
     summed over the `[K]` arrays."""
+    n = 10_000
     ws = jaxnav.sample_workspaces(jax.random.key(2028), n, jaxnav.WorkspaceConfig())
     cfg = jaxnav.SimConfig(save_every=0)
     cfg = cfg.replace(steps=jaxnav.horizon_steps(ws, cfg, 1.5, multiple=64))
@@ -462,8 +462,9 @@ def _to64(tree):
     )
 
 
-@pytest.mark.parametrize("n", SLOW_EPISODES)
-def test_fast_float32_mlp_statuses_match_plain_float64(n):
+@pytest.mark.slow  # 10,000 episodes, evaluated again in float64
+def test_fast_float32_mlp_statuses_match_plain_float64():
+    n = 10_000
     ctl, _ = load_mlp(TRAINED_MLP)  # a trained controller (relative encoding, width 32)
     assert ctl.fast
     ws = jaxnav.sample_workspaces(jax.random.key(2027), n, jaxnav.WorkspaceConfig())

@@ -14,19 +14,13 @@ def test_there_are_notebooks():
     assert {p.stem for p in NOTEBOOKS} >= {"01_quickstart", "02_reproduce_paper", "03_finetune"}
 
 
-# The notebooks are marked slow: the reproduce notebook runs the whole pipeline (about two
+# Every notebook is a slow case: the reproduce notebook runs the whole pipeline (about two
 # minutes), the fine-tuning one about 30 s of training and the quick start 30 s of
 # simulations and plots. The default run covers the pipeline with `tests/test_reproduce.py`'s
 # tiny preset, fine-tuning with `tests/test_finetune.py`, and the quick start's calls with
 # the API tests.
-HEAVY = {"01_quickstart", "02_reproduce_paper", "03_finetune"}
-
-
-@pytest.mark.parametrize(
-    "path",
-    [pytest.param(p, marks=pytest.mark.slow) if p.stem in HEAVY else p for p in NOTEBOOKS],
-    ids=lambda p: p.stem,
-)
+@pytest.mark.slow
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_runs(path, tmp_path, monkeypatch):
     monkeypatch.setenv("JAXNAV_NOTEBOOK_SMALL", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")

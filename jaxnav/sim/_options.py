@@ -36,9 +36,9 @@ class KernelOptions:
             (several GPUs, or CPU devices from `jaxnav.runs.set_cpu_devices`); `1`:
             run on one device.
         unroll: RK4 steps per iteration of the time loop in top-level calls on at
-            least `unroll_min_batch` episodes. The default, one, compiles each step
-            once: on XLA CPU two steps per iteration ran no faster and compiled each
-            kernel 20-45 % longer. Calls nested in a user's `jit` or `grad` and
+            least `unroll_min_batch` episodes. The default, one, compiles the step
+            once; on XLA CPU more steps per iteration lengthen compilation without
+            speeding the loop (`docs/performance.md`). Calls nested in a user's `jit` or `grad` and
             smaller batches always run one step per iteration: inside checkpointed
             blocks unrolling slows the backward pass and lengthens its compilation.
         unroll_min_batch: the smallest batch (episodes per compiled call) that is unrolled.
