@@ -71,6 +71,9 @@ def test_a_rerun_reads_its_kernels_back(tmp_path):
     kernels, the second compiles none of them again and writes the same episodes."""
     env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT"))}
     env[ENV] = str(tmp_path / "cache")
+    # Every program is written, however fast it compiles: with the command line's 0.2 s floor, a
+    # program near it is written by whichever run compiles it slower, and the folders then differ.
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     env["JAX_LOG_COMPILES"] = "1"  # JAX then logs each persistent cache hit as a warning
     argv = [sys.executable, "-m", "jaxnav", "evaluate", "--n", "64", "--obstacles", "2:6", "--steps", "400", "--quiet"]
     runs = []
