@@ -404,6 +404,7 @@ class TestOneParserOneHandler:
         monkeypatch.chdir(tmp_path)
         refused(argv, capsys, match)
 
+    @pytest.mark.slow  # five CLI processes; tests/test_cli.py refuses in one
     def test_subprocesses(self, tmp_path):
         """From outside: status 2, exactly one line on stderr, no traceback, in a few seconds."""
         cases = {

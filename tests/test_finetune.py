@@ -113,6 +113,7 @@ def test_finetune_updates_only_network_weights():
     assert float(tuned.eps_max) == float(np.float32(ctl.eps_max))
 
 
+@pytest.mark.slow  # a fine-tuning run with two validation sets
 def test_validation_selects_an_iterate_and_never_worse_than_the_start():
     ctl = _mlp(1)
     fc = dataclasses.replace(FC, iterations=4)

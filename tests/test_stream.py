@@ -324,6 +324,7 @@ def test_the_clean_up_keeps_the_scratch_folder_and_removes_its_half_written_file
     io.read_run(tmp_path / "o")
 
 
+@pytest.mark.slow  # a CLI process killed and rerun; tests/test_results_unit.py resumes after kills in process
 def test_cli_sigkill_then_rerun_is_bit_identical(tmp_path):
     argv = [*EVAL[:2], "200", *EVAL[3:], "-q"]  # 10 chunks of 20
     out = tmp_path / "killed"

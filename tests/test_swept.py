@@ -322,6 +322,7 @@ def test_no_reached_path_passes_through_an_obstacle(name, tiny_net, swept_ws):
         assert reached > 0
 
 
+@pytest.mark.slow  # the arm's rollouts at three dt; the point mass's are checked above
 def test_arm_gripper_never_reaches_through_an_obstacle():
     arm = jaxnav.RPArm()
     ws = jaxnav.sample_workspaces(jax.random.key(4), 16, jaxnav.WorkspaceConfig(n_obstacles=(4, 4)), robot=arm)
