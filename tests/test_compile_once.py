@@ -16,6 +16,7 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from test_workspace import check_sampled
 
 import jaxnav
 from jaxnav.learn._mlp import MLPController
@@ -96,6 +97,32 @@ def test_the_counter_sees_a_recompilation():
     with count_compilations() as events:
         jax.block_until_ready(jaxnav.rollout(ws, jaxnav.TeacherController(), cfg.replace(steps=STEPS + 16)))
     assert events
+
+
+def test_workspace_settings_share_one_compiled_draw():
+    """Sizes, radii, gaps, clearances and the arm's reach are traced in the sampler: only the obstacle
+    count, the candidates, and which constraints apply compile a draw of their own."""
+    from jaxnav.sim._workspace import _sample_round_jit
+
+    def draws(config, robot=None):
+        before = _sample_round_jit._cache_size()
+        ws = jaxnav.sample_workspaces(jax.random.key(3), B, config, robot=robot)
+        return _sample_round_jit._cache_size() - before, ws
+
+    draws(WS_CONFIG)
+    for change in (
+        dict(radius_range=(0.5, 0.9)),
+        dict(size=(41.0, 33.0), margin=2.0),
+        dict(obstacle_gap=1.5, clearance=0.1, robot_radius=0.4, target_radius=0.6, min_start_target=12.0),
+    ):
+        config = dataclasses.replace(WS_CONFIG, **change)
+        new, ws = draws(config)
+        assert new == 0, change
+        check_sampled(ws, config, B)  # drawn with the new values, not the compiled ones
+    arm = draws(WS_CONFIG, jaxnav.RPArm())[0]
+    assert arm == 1 and draws(WS_CONFIG, jaxnav.RPArm(r1=4.0, r_max=25.0, base=(12.0, 0.0)))[0] == 0
+    assert draws(dataclasses.replace(WS_CONFIG, n_obstacles=(1, K + 1)))[0] == 1
+    assert draws(dataclasses.replace(WS_CONFIG, target_max_clearance=2.0, n_obstacles=(1, K)))[0] == 1
 
 
 def test_top_level_rollout_equals_nested_rollout():

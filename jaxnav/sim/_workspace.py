@@ -224,6 +224,11 @@ def validate_geometry(ws, *, robot_radius: float, target_radius: float) -> None:
 class WorkspaceConfig:
     """How `sample_workspaces` draws random workspaces.
 
+    The sizes, radii, gaps, clearances and distances are traced values of the compiled
+    draw: configs that differ only in them share one compilation. `n_obstacles`,
+    `candidates`, `non_overlapping` and whether `target_max_clearance` is set shape the
+    program, and each new combination compiles a draw of its own.
+
     Attributes:
         n_obstacles: `(min, max)` obstacle count, drawn uniformly per workspace.
         radius_range: `(min, max)` obstacle radius, drawn uniformly.
@@ -324,20 +329,59 @@ def _pick(x: jax.Array, idx: jax.Array) -> jax.Array:
     return jnp.take_along_axis(x, idx.reshape((-1,) + (1,) * (x.ndim - 1)), axis=1)[:, 0]
 
 
-def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None = None):
+class _RoundShape(NamedTuple):
+    """The static part of a draw: what changes the program, not only its numbers."""
+
+    n_obstacles: tuple[int, int]
+    candidates: int
+    non_overlapping: bool
+    target_near: bool  # `target_max_clearance` is set
+    arm: bool
+
+
+def _round_args(c: WorkspaceConfig, arm: tuple | None) -> tuple[_RoundShape, dict]:
+    """`(shape, values)` of `_sample_round` for config `c` and `arm = (r1, r_max, base_x, base_y)` or None.
+
+    The values are float32 scalars, traced, so configs that differ only in sizes, radii,
+    gaps and clearances share one compilation. Sums of settings are formed here in
+    Python floats and rounded once, as the constants of a config-specific program were.
+    """
+    lo = max(c.margin, c.robot_radius, c.target_radius)
+    v = dict(
+        size=(c.size[0], c.size[1]),
+        r_lo=c.radius_range[0],
+        r_hi=c.radius_range[1],
+        gap=c.obstacle_gap,
+        lo=lo,
+        robot_radius=c.robot_radius,
+        target_radius=c.target_radius,
+        clearance=c.clearance,
+        far=max(c.min_start_target, c.target_radius * 1.0001),
+        target_max_clearance=0.0 if c.target_max_clearance is None else c.target_max_clearance,
+    )
+    if arm is not None:
+        r1, r_max, bx, by = arm
+        v.update(r1=r1, rim=r1 + r_max - c.margin, base=(bx, by))
+    values = {k: np.asarray(x, np.float32) for k, x in v.items()}
+    shape = _RoundShape(
+        tuple(c.n_obstacles), c.candidates, bool(c.non_overlapping), c.target_max_clearance is not None, arm is not None
+    )
+    return shape, values
+
+
+def _sample_round(key: jax.Array, n: int, shape: _RoundShape, v: dict):
     """One vectorised draw of `n` workspaces; returns arrays and a per-workspace ok flag.
 
-    `arm = (r1, r_max, base_x, base_y)` restricts start and target to the arm's
-    reach and keeps obstacles off its singularity disk.
+    `shape` and `v` are `_round_args(config, arm)`; with `shape.arm`, start and target
+    keep to the arm's reach and obstacles keep off its singularity disk.
     """
-    kmin, kmax = c.n_obstacles
+    kmin, kmax = shape.n_obstacles
     kk = max(kmax, 1)
-    w, h = c.size
     # Drawn and tested in float32 and int32 whatever the default types, so the same key gives the
     # same workspaces with and without x64.
     f32 = jnp.float32
-    wh = jnp.array([w, h], f32)
-    cand = c.candidates
+    wh = jnp.asarray(v["size"], f32)
+    cand = shape.candidates
     k_num, k_obs, k_start, k_target = jax.random.split(key, 4)
     num = jax.random.randint(k_num, (n,), kmin, kmax + 1, dtype=jnp.int32)
     mask = jnp.arange(kk)[None, :] < num[:, None]  # [n, K]
@@ -347,15 +391,15 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None 
         slot, key = inp
         kc, kr = jax.random.split(key)
         cc = jax.random.uniform(kc, (n, cand, 2), f32) * wh  # [n, C, 2]
-        rc = jax.random.uniform(kr, (n, cand), f32, minval=c.radius_range[0], maxval=c.radius_range[1])
-        if c.non_overlapping:
+        rc = jax.random.uniform(kr, (n, cand), f32, minval=v["r_lo"], maxval=v["r_hi"])
+        if shape.non_overlapping:
             gap = jnp.linalg.norm(cc[:, :, None] - centers[:, None], axis=-1) - rc[:, :, None] - radii[:, None]
             placed = (jnp.arange(kk) < slot)[None, None, :] & mask[:, None, :]
-            ok = jnp.all((gap >= c.obstacle_gap) | ~placed, axis=-1)  # [n, C]
+            ok = jnp.all((gap >= v["gap"]) | ~placed, axis=-1)  # [n, C]
         else:
             ok = jnp.ones((n, cand), bool)
-        if arm is not None:
-            off_base = jnp.linalg.norm(cc - jnp.array(arm[2:], f32), axis=-1) - rc - arm[0] >= c.obstacle_gap
+        if shape.arm:
+            off_base = jnp.linalg.norm(cc - v["base"], axis=-1) - rc - v["r1"] >= v["gap"]
             ok = ok & off_base
         idx, found = _first_true(ok)
         centers = centers.at[:, slot].set(_pick(cc, idx))
@@ -370,38 +414,43 @@ def _sample_round(key: jax.Array, n: int, c: WorkspaceConfig, arm: tuple | None 
     centers = jnp.where(mask[..., None], centers, PAD_CENTER)
     radii = jnp.where(mask, radii, PAD_RADIUS)
 
-    lo = max(c.margin, c.robot_radius, c.target_radius)
+    lo = v["lo"]
     span = wh - 2 * lo
 
     def clear_of_obstacles(p, extra):  # p: [n, C, 2]
         dist = jnp.linalg.norm(p[:, :, None] - centers[:, None], axis=-1)
-        clear = dist - radii[:, None] - c.robot_radius - extra
-        return jnp.all((clear >= c.clearance) | ~mask[:, None], axis=-1)
+        clear = dist - radii[:, None] - v["robot_radius"]
+        if extra is not None:
+            clear = clear - extra
+        return jnp.all((clear >= v["clearance"]) | ~mask[:, None], axis=-1)
 
     def reachable(p, extra):  # inside the arm's annulus, clear of its singularity disk
-        if arm is None:
+        if not shape.arm:
             return jnp.ones(p.shape[:2], bool)
-        r1, r_max = arm[0], arm[1]
-        rho = jnp.linalg.norm(p - jnp.array(arm[2:], f32), axis=-1)
-        return (rho - r1 - c.robot_radius - extra >= c.clearance) & (rho <= r1 + r_max - c.margin)
+        rho = jnp.linalg.norm(p - v["base"], axis=-1)
+        inner = rho - v["r1"] - v["robot_radius"]
+        if extra is not None:
+            inner = inner - extra
+        return (inner >= v["clearance"]) & (rho <= v["rim"])
 
     ps = lo + jax.random.uniform(k_start, (n, cand, 2), f32) * span
-    i_s, ok_s = _first_true(clear_of_obstacles(ps, 0.0) & reachable(ps, 0.0))
+    i_s, ok_s = _first_true(clear_of_obstacles(ps, None) & reachable(ps, None))
     start = _pick(ps, i_s)
     pt = lo + jax.random.uniform(k_target, (n, cand, 2), f32) * span
-    far = jnp.linalg.norm(pt - start[:, None], axis=-1) >= max(c.min_start_target, c.target_radius * 1.0001)
-    ok_pt = clear_of_obstacles(pt, c.target_radius) & far & reachable(pt, c.target_radius)
-    if c.target_max_clearance is not None:
+    far = jnp.linalg.norm(pt - start[:, None], axis=-1) >= v["far"]
+    tr = v["target_radius"]
+    ok_pt = clear_of_obstacles(pt, tr) & far & reachable(pt, tr)
+    if shape.target_near:
         dist = jnp.linalg.norm(pt[:, :, None] - centers[:, None], axis=-1)
-        clear = dist - radii[:, None] - c.robot_radius - c.target_radius
-        ok_pt = ok_pt & jnp.any((clear <= c.target_max_clearance) & mask[:, None], axis=-1)
+        clear = dist - radii[:, None] - v["robot_radius"] - tr
+        ok_pt = ok_pt & jnp.any((clear <= v["target_max_clearance"]) & mask[:, None], axis=-1)
     i_t, ok_t = _first_true(ok_pt)
     target = _pick(pt, i_t)
     ok = slot_ok.all(axis=0) & ok_s & ok_t
     return (start, target, centers, radii, mask), ok
 
 
-_sample_round_jit = jax.jit(_sample_round, static_argnums=(1, 2, 3))
+_sample_round_jit = jax.jit(_sample_round, static_argnums=(1, 2))
 
 # Workspaces are drawn in blocks of this many, block `j` from `fold_in(key, j)`: one
 # compilation serves every `n`, and `sample_workspaces(key, n)` is a prefix of any larger draw.
@@ -425,11 +474,12 @@ def _finish_block(arrays: tuple, *, take: int, size: tuple, dtype) -> Workspace:
 
 
 def _sample_block(key: jax.Array, c: WorkspaceConfig, arm_t) -> tuple:
-    arrays, ok = _sample_round_jit(jax.random.fold_in(key, 0), SAMPLE_BLOCK, c, arm_t)
+    shape, values = _round_args(c, arm_t)
+    arrays, ok = _sample_round_jit(jax.random.fold_in(key, 0), SAMPLE_BLOCK, shape, values)
     for r in range(1, c.max_rounds):
         if bool(np.all(np.asarray(ok))):
             break
-        redo, ok_r = _sample_round_jit(jax.random.fold_in(key, r), SAMPLE_BLOCK, c, arm_t)
+        redo, ok_r = _sample_round_jit(jax.random.fold_in(key, r), SAMPLE_BLOCK, shape, values)
         arrays, ok = _merge_round(arrays, ok, redo, ok_r)
     return arrays, np.asarray(ok)
 
