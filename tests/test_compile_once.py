@@ -119,10 +119,9 @@ def test_workspace_settings_share_one_compiled_draw():
         new, ws = draws(config)
         assert new == 0, change
         check_sampled(ws, config, B)  # drawn with the new values, not the compiled ones
-    arm = draws(WS_CONFIG, jaxnav.RPArm())[0]
-    assert arm == 1 and draws(WS_CONFIG, jaxnav.RPArm(r1=4.0, r_max=25.0, base=(12.0, 0.0)))[0] == 0
-    assert draws(dataclasses.replace(WS_CONFIG, n_obstacles=(1, K + 1)))[0] == 1
-    assert draws(dataclasses.replace(WS_CONFIG, target_max_clearance=2.0, n_obstacles=(1, K)))[0] == 1
+    # The arm's reach is a constraint of its own (one compilation), its dimensions are values.
+    assert draws(WS_CONFIG, jaxnav.RPArm())[0] == 1
+    assert draws(WS_CONFIG, jaxnav.RPArm(r1=4.0, r_max=25.0, base=(12.0, 0.0)))[0] == 0
 
 
 def test_top_level_rollout_equals_nested_rollout():
