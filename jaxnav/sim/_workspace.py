@@ -344,7 +344,8 @@ def _round_args(c: WorkspaceConfig, arm: tuple | None) -> tuple[_RoundShape, dic
 
     The values are float32 scalars, traced, so configs that differ only in sizes, radii,
     gaps and clearances share one compilation. Sums of settings are formed here in
-    Python floats and rounded once, as the constants of a config-specific program were.
+    Python floats and rounded to float32 once, so each value is the nearest float32 to
+    the exact one.
     """
     lo = max(c.margin, c.robot_radius, c.target_radius)
     v = dict(
@@ -473,10 +474,9 @@ def _finish_block(arrays: tuple, *, take: int, size: tuple, dtype) -> Workspace:
     return Workspace(*cast, mask, jnp.broadcast_to(jnp.asarray(size, dtype), (take, 2)))
 
 
-def _sample_block(key: jax.Array, c: WorkspaceConfig, arm_t) -> tuple:
-    shape, values = _round_args(c, arm_t)
+def _sample_block(key: jax.Array, shape: _RoundShape, values: dict, max_rounds: int) -> tuple:
     arrays, ok = _sample_round_jit(jax.random.fold_in(key, 0), SAMPLE_BLOCK, shape, values)
-    for r in range(1, c.max_rounds):
+    for r in range(1, max_rounds):
         if bool(np.all(np.asarray(ok))):
             break
         redo, ok_r = _sample_round_jit(jax.random.fold_in(key, r), SAMPLE_BLOCK, shape, values)
@@ -535,8 +535,9 @@ def _workspace_blocks(key: jax.Array, n: int, c: WorkspaceConfig, robot):
     reach = None if robot is None else robot.reach()
     arm_t = None if reach is None else (reach.r1, reach.r_max, reach.base[0], reach.base[1])
     dtype = jnp.zeros(()).dtype
+    shape, values = _round_args(c, arm_t)
     for j in range(-(-n // SAMPLE_BLOCK)):
-        arrays, ok = _sample_block(jax.random.fold_in(key, j), c, arm_t)
+        arrays, ok = _sample_block(jax.random.fold_in(key, j), shape, values, c.max_rounds)
         take = min(SAMPLE_BLOCK, n - j * SAMPLE_BLOCK)
         n_bad = int((~ok[:take]).sum())
         if n_bad:
