@@ -89,6 +89,28 @@ def test_traced_parameters_and_new_workspaces_do_not_recompile(entry):
             assert not events, f"{entry}: changing {name} (or the workspaces) compiled {len(events)} time(s)"
 
 
+def test_small_evaluations_and_new_horizons_share_one_kernel():
+    """Under `MIN_SLOTS` episodes every size runs one compiled queue, each episode in a lane of its
+    own (so with the same bits), and the queue's horizon is traced."""
+    ws = jaxnav.sample_workspaces(jax.random.key(7), 40, WS_CONFIG)
+    cfg = jaxnav.SimConfig(steps=STEPS, save_every=0)
+    ctl = jaxnav.TeacherController()
+    whole = jaxnav.evaluate_arrays(ws, ctl, cfg)
+    for n in (B, 17, 33):
+        first = jaxnav.Workspace(*(np.asarray(a)[:n] for a in ws))
+        with count_compilations() as events:
+            part = jaxnav.evaluate_arrays(first, ctl, cfg)
+        assert not events, f"an evaluation of {n} episodes compiled {len(events)} time(s)"
+        for k, v in part.items():
+            np.testing.assert_array_equal(v, whole[k][:n], err_msg=f"{k} of {n} episodes")
+    for steps in (STEPS + 64, STEPS + 5, 7):  # whole blocks, a ragged last block, less than a block
+        with count_compilations() as events:
+            out = jaxnav.evaluate_arrays(ws, ctl, cfg.replace(steps=steps))
+        assert not events, f"a horizon of {steps} steps compiled {len(events)} time(s)"
+        timeout = out["status"] == jaxnav.Status.TIMEOUT
+        np.testing.assert_array_equal(out["time"][timeout], np.float32(steps) * np.float32(cfg.dt))
+
+
 def test_the_counter_sees_a_recompilation():
     """Static sizes do recompile, and the counter notices: the test above can fail."""
     ws = jaxnav.sample_workspaces(jax.random.key(0), B, WS_CONFIG)

@@ -3,6 +3,7 @@
 import io
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -12,12 +13,15 @@ from jaxnav.runs._evaluate import (
     Progress,
     chunk_slots,
     evaluate_arrays,
+    evaluation_kernel,
+    queue_horizon,
     queue_slots,
     queue_work,
     run_order,
 )
 from jaxnav.sim._integrate import simulate
 from jaxnav.sim._metrics import EPISODE_FIELDS
+from jaxnav.sim._options import DEFAULT_OPTIONS
 
 # The two drivers run the same per-episode functions, compiled in other contexts: the
 # statuses agree exactly, the real-valued fields to float32 round-off.
@@ -171,3 +175,18 @@ def test_progress_scales_the_time_so_far_by_the_work_left(monkeypatch):
     now[0] = 40.0
     counted(50, 100)
     assert counted.stream.getvalue().strip().endswith("~10 s left")
+
+
+@pytest.mark.slow  # two more compilations of the queue, with the horizon static
+@pytest.mark.parametrize("steps", [1024, 1500], ids=["whole-blocks", "ragged-horizon"])
+def test_a_traced_horizon_gives_the_bits_of_a_static_one(steps):
+    ws = _ws(64, seed=3)
+    cfg = jaxnav.SimConfig(steps=steps, save_every=0)
+    host = tuple(jnp.asarray(a) for a in ws)
+    kernel, robot, ctl = evaluation_kernel(DEFAULT_OPTIONS), jaxnav.PointMass(), jaxnav.TeacherController()
+    static = kernel(host, ctl, cfg, robot, None, slots=16, options=DEFAULT_OPTIONS)
+    kcfg, horizon = queue_horizon(cfg)
+    traced = kernel(host, ctl, kcfg, robot, horizon, slots=16, options=DEFAULT_OPTIONS)
+    for k in static:
+        np.testing.assert_array_equal(np.asarray(traced[k]), np.asarray(static[k]), err_msg=k)
+    assert (np.asarray(static["status"]) == jaxnav.Status.TIMEOUT).any()

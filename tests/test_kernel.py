@@ -156,6 +156,8 @@ def kernel_calls(monkeypatch):
 
         def run(*args, **kw):
             ws, cfg = args[0], args[2]
+            if len(args) > 4 and args[4] is not None:  # a queue's horizon, traced
+                cfg = cfg.replace(steps=int(args[4]))
             rows = ws[0].shape[0] // len(_integrate.batch_devices(options))
             lanes = _evaluate.chunk_slots(np.asarray(ws[0]), np.asarray(ws[1]), cfg, rows)
             calls.append(kw.get("slots") == lanes if kw.get("slots") is not None else None)

@@ -246,7 +246,7 @@ def _rollout_fn(ws, controller, cfg, robot=None, options=None):
 
 def _evaluate_kernel_fn(ws, controller, cfg, robot=None):
     """The kernel `jaxnav.evaluate` runs on one chunk of these workspaces (queued lanes, default options)."""
-    from jaxnav.runs._evaluate import chunk_slots, evaluation_kernel
+    from jaxnav.runs._evaluate import chunk_slots, evaluation_kernel, queue_horizon
     from jaxnav.sim._integrate import batch_devices
     from jaxnav.sim._options import DEFAULT_OPTIONS
     from jaxnav.sim._robots import check_robot
@@ -254,7 +254,8 @@ def _evaluate_kernel_fn(ws, controller, cfg, robot=None):
     opts = DEFAULT_OPTIONS.for_call(ws.batch_size, nested=False)
     kernel = evaluation_kernel(DEFAULT_OPTIONS)
     slots = chunk_slots(np.asarray(ws.start), np.asarray(ws.target), cfg, ws.batch_size // len(batch_devices()))
-    return _compiled(kernel, tuple(ws), controller, cfg, check_robot(robot), slots=slots, options=opts)
+    kcfg, steps = queue_horizon(cfg)
+    return _compiled(kernel, tuple(ws), controller, kcfg, check_robot(robot), steps, slots=slots, options=opts)
 
 
 def _workspaces(n: int, k: int, seed: int = 0, robot=None):

@@ -95,8 +95,12 @@ def chunk_slots(start, target, cfg: SimConfig, rows: int) -> int:
     return queue_slots(rows)
 
 
-def _evaluate_impl(ws: tuple, controller, cfg: SimConfig, robot, slots=None, block: int = 64, options=DEFAULT_OPTIONS):
-    return simulate(ws, controller, cfg, robot, trajectory=False, block=block, slots=slots, options=options)
+def _evaluate_impl(
+    ws: tuple, controller, cfg: SimConfig, robot, steps=None, slots=None, block: int = 64, options=DEFAULT_OPTIONS
+):
+    return simulate(
+        ws, controller, cfg, robot, trajectory=False, block=block, slots=slots, steps=steps, options=options
+    )
 
 
 _EVALUATE_STATIC = ("slots", "block", "options")
@@ -110,10 +114,12 @@ def evaluation_kernel(options: KernelOptions = DEFAULT_OPTIONS):
 
     Returns:
         The jitted kernel (the same object for the same XLA options), called as
-        `kernel(ws, controller, cfg, robot, slots=..., options=...)` with `ws` the six
-        workspace arrays of a chunk (batch axis first), `slots` the lanes of the
+        `kernel(ws, controller, cfg, robot, steps, slots=..., options=...)` with `ws` the
+        six workspace arrays of a chunk (batch axis first), `slots` the lanes of the
         length-aware queue (None: the chunk runs side by side until its slowest
-        episode has ended) and `options` resolved by `KernelOptions.for_call`; it
+        episode has ended), `steps` None (the horizon is `cfg.steps`) or, with
+        `slots`, the horizon as a traced int32 count (`cfg.steps` is then not read)
+        and `options` resolved by `KernelOptions.for_call`; it
         returns the per-episode arrays of `EPISODE_FIELDS`, `[chunk]` each. Its
         compilation cache (`._cache_size()`) counts the evaluation compilations.
     """
@@ -298,6 +304,43 @@ def evaluate_arrays(
     return arrays
 
 
+def queue_horizon(cfg: SimConfig) -> tuple:
+    """The config and horizon with which a queue's kernel is called: the horizon as a traced count.
+
+    Evaluations that differ in their horizon alone then share one compiled kernel
+    (`cfg.steps` is static: each value would compile its own). The kernel does not
+    read `steps` of the config it is given, a placeholder of 1.
+
+    Args:
+        cfg: the concrete `SimConfig` of the run.
+
+    Returns:
+        `(cfg with steps=1, int32 scalar cfg.steps)`.
+    """
+    return cfg.replace(steps=1), jnp.int32(cfg.steps)
+
+
+def queue_rows(rows: int, n_dev: int = 1) -> int:
+    """The rows of the compiled call that runs a queue chunk of `rows` episodes.
+
+    A chunk of fewer than `MIN_SLOTS` episodes per device is padded to `MIN_SLOTS`
+    per device, and each of its episodes gets a lane of its own from the start: every
+    evaluation that small runs the same compiled kernel (one per controller type,
+    robot, obstacle slots and static settings, whatever its size), and its lanes fill
+    whole vectors, so that an episode's result does not depend on how many episodes
+    run beside it. The padding repeats the chunk's first episode, the longest (the
+    queue runs longest first): the call lasts as long as the chunk's own episodes do.
+
+    Args:
+        rows: the chunk's rows (`chunk_rows`), a multiple of `n_dev`.
+        n_dev: the devices each chunk is split over.
+
+    Returns:
+        `max(rows, MIN_SLOTS * n_dev)`.
+    """
+    return max(int(rows), MIN_SLOTS * int(n_dev))
+
+
 def chunk_rows(b: int, chunk_size: int | None = CHUNK_SIZE, options: KernelOptions | None = None) -> int:
     """The rows of every compiled call of an evaluation of `b` episodes.
 
@@ -341,9 +384,10 @@ def run_queue(
 
     The chunk loop of `evaluate_arrays`, for callers that hold the workspaces
     elsewhere (on disk, say): chunk `i` covers queue positions `lo:hi` (cut by
-    `chunk_rows`), is padded to the full row count by repeating its first row and
-    run by `evaluation_kernel`. Its results are handed to the callbacks and dropped,
-    so memory holds one chunk whatever `b` is.
+    `chunk_rows`), is padded by repeating its first row to the rows of the compiled
+    call (`queue_rows`, or `chunk_rows` without `length_aware`) and run by
+    `evaluation_kernel`. Its results are handed to the callbacks and dropped, so
+    memory holds one chunk whatever `b` is.
 
     Args:
         rows: `(lo, hi) -> list` of the six workspace arrays (NumPy, `[hi - lo, ...]`)
@@ -365,8 +409,10 @@ def run_queue(
     options = check_options(options)
     size = chunk_rows(b, chunk_size, options)
     n_dev = len(batch_devices(options))
+    call = queue_rows(size, n_dev) if length_aware else size
+    kcfg, steps = queue_horizon(cfg) if length_aware else (cfg, None)
     sharding = NamedSharding(batch_mesh(options), P(BATCH_AXIS)) if n_dev > 1 else None
-    kernel, opts = evaluation_kernel(options), options.for_call(size, nested=False)
+    kernel, opts = evaluation_kernel(options), options.for_call(call, nested=False)
     if progress is True:
         progress = Progress()
     if isinstance(progress, Progress) and work is not None:
@@ -378,11 +424,11 @@ def run_queue(
             part = rows(lo, hi)
             if part[0].shape[0] != hi - lo:
                 raise JaxnavError(f"run_queue: rows({lo}, {hi}) gave {part[0].shape[0]} rows")
-            slots = chunk_slots(part[0], part[1], cfg, size // n_dev) if length_aware else None
-            chunk = _pad_chunk(part, 0, hi - lo, size)
+            slots = chunk_slots(part[0], part[1], cfg, call // n_dev) if length_aware else None
+            chunk = _pad_chunk(part, 0, hi - lo, call)
             if sharding is not None:
                 chunk = jax.device_put(chunk, sharding)
-            res = kernel(chunk, controller, cfg, robot, slots=slots, options=opts)
+            res = kernel(chunk, controller, kcfg, robot, steps, slots=slots, options=opts)
             res = {k: np.asarray(v)[: hi - lo] for k, v in res.items()}
             if on_chunk is not None:
                 on_chunk(i, lo, hi, res)

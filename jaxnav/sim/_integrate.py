@@ -489,9 +489,11 @@ def _episode_saved(c: Carry, robot):
     return robot.position(y), c.eps, robot.joints(y)
 
 
-def _episode_finish(c: Carry, scene: Scene, cfg: SimConfig) -> dict:
+def _episode_finish(c: Carry, scene: Scene, cfg: SimConfig, steps=None) -> dict:
+    """The per-episode results of a final carry; `steps`: the horizon, if not `cfg.steps` (a traced count)."""
     dtype = scene.d0.dtype
-    t_horizon = jnp.asarray(cfg.steps, dtype) * jnp.asarray(cfg.dt, dtype)
+    n = cfg.steps if steps is None else steps
+    t_horizon = jnp.asarray(n, dtype) * jnp.asarray(cfg.dt, dtype)
     return dict(
         status=c.status,
         time=jnp.where(c.status == Status.TIMEOUT, t_horizon, c.t_end),
@@ -645,8 +647,14 @@ def _simulate_chunk(
     return finish(carry, scene, cfg)
 
 
-def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block: int, opts: KernelOptions) -> dict:
+def _simulate_refill(
+    ws, controller, cfg: SimConfig, robot, *, slots: int, block: int, opts: KernelOptions, steps=None
+) -> dict:
     """Runs a queue of episodes (batch axis first) in `slots` lanes, to their ends.
+
+    The horizon is `cfg.steps`, or `steps`, a traced int32 count (then `cfg.steps` is
+    not read, and every horizon runs the same compiled loop: blocks of `block` steps,
+    the last one cut at the horizon).
 
     A lane whose episode has ended takes the next episode of the queue at the next
     block boundary, so a long episode keeps one lane busy instead of holding back a
@@ -661,12 +669,13 @@ def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block
     ws_axes = tuple(-1 for _ in ws)
     init = jax.vmap(partial(_episode_init, opts=opts), in_axes=(ws_axes, None, None, None), out_axes=-1)
     step_b = jax.vmap(partial(_episode_step, opts=opts), in_axes=(-1, -1, -1, None, None, None), out_axes=-1)
-    finish = jax.vmap(_episode_finish, in_axes=(-1, -1, None), out_axes=0)
-    blk = max(1, min(int(block), cfg.steps))
+    finish = jax.vmap(partial(_episode_finish, steps=steps), in_axes=(-1, -1, None), out_axes=0)
+    horizon = cfg.steps if steps is None else steps
+    blk = max(1, int(block)) if steps is not None else max(1, min(int(block), cfg.steps))
     # Episodes start at block boundaries, so only a horizon that is not a multiple of the
     # block can end an episode inside a block: then a block stops at the first lane's
     # horizon instead of running that lane past it (a time-out would idle up to a block).
-    ragged = cfg.steps % blk != 0
+    ragged = steps is not None or cfg.steps % blk != 0
 
     # Every entry's scene and first carry, computed as in `_simulate_chunk`; lanes copy theirs.
     queue = init(wsT, controller, cfg, robot)
@@ -690,13 +699,13 @@ def _simulate_refill(ws, controller, cfg: SimConfig, robot, *, slots: int, block
 
         if ragged:
             # Every lane has at least one step left (ended lanes were refilled).
-            m = jnp.minimum(blk, jnp.min(cfg.steps - i))
+            m = jnp.minimum(blk, jnp.min(horizon - i))
             c = _scan_dynamic(step, c, m, opts.unroll)
         else:
             m = blk
             c = _scan_steps(step, c, 0, blk, False, opts.unroll)
         i = i + m
-        ended = (c.status != Status.TIMEOUT) | (i >= cfg.steps)
+        ended = (c.status != Status.TIMEOUT) | (i >= horizon)
         res = finish(c, scene, cfg)
         dest = jnp.where(ended & (idx < q), idx, q)  # `q`: out of range, dropped
         out = {k: v.at[dest].set(res[k], mode="drop") for k, v in out.items()}
@@ -737,9 +746,11 @@ def _simulate_local(
     slots: int | None = None,
 ) -> dict:
     """`simulate` on one device: chunks of the batch, run one after the other, or lanes refilled."""
-    ws, controller, cfg, robot = args
+    ws, controller, cfg, robot, steps = args
     if slots is not None:
-        return _simulate_refill(ws, controller, cfg, robot, slots=slots, block=block, opts=opts)
+        return _simulate_refill(ws, controller, cfg, robot, slots=slots, block=block, opts=opts, steps=steps)
+    args = args[:4]
+    flags = flags[:4]
     b = ws[0].shape[0]
     k = ws[3].shape[1] + robot.n_artificial
     size = chunk_size(b, k, jnp.dtype(ws[0].dtype).itemsize) if chunk is None else max(1, min(int(chunk), b))
@@ -815,6 +826,7 @@ def simulate(
     batched=None,
     chunk: int | None = None,
     slots: int | None = None,
+    steps=None,
     options: KernelOptions = DEFAULT_OPTIONS,
 ) -> dict:
     """The batched driver behind `rollout`, `evaluate` and the single-episode functions.
@@ -837,6 +849,8 @@ def simulate(
         slots: without `trajectory` and with only the workspaces batched: run the
             batch as a queue in this many lanes, each lane taking the next episode
             once its own has ended (see `_simulate_refill`).
+        steps: with `slots`: the horizon as a traced int32 count, in place of
+            `cfg.steps` (which is then not read), so that horizons share a compilation.
         options: `KernelOptions`, static; `options.unroll` is used as given (RK4
             steps per iteration of the time loop where it is not rematerialised):
             entry points resolve it with `KernelOptions.for_call`.
@@ -847,9 +861,13 @@ def simulate(
     """
     robot = check_robot(robot)
     ws = tuple(ws)
-    args = (ws, controller, cfg, robot)
+    if steps is not None and slots is None:
+        raise JaxnavError("steps: only for runs in refilled lanes (slots)")
+    args = (ws, controller, cfg, robot, steps)
     if batched is None:
         batched = (tuple(True for _ in ws),) + tuple(jax.tree.map(lambda _: False, a) for a in args[1:])
+    else:
+        batched = tuple(batched) + (jax.tree.map(lambda _: False, steps),)
     if slots is not None and (trajectory or any(jax.tree.leaves(batched[1:]))):
         raise JaxnavError("slots: only for runs without trajectory whose batch is the workspaces alone")
     local = partial(
