@@ -90,17 +90,18 @@ def test_traced_parameters_and_new_workspaces_do_not_recompile(entry):
 
 
 def test_small_evaluations_and_new_horizons_share_one_kernel():
-    """Under `MIN_SLOTS` episodes every size runs one compiled queue, each episode in a lane of its
-    own (so with the same bits), and the queue's horizon is traced."""
-    ws = jaxnav.sample_workspaces(jax.random.key(7), 40, WS_CONFIG)
+    """Small evaluations run in padded queues, a lane per episode: sizes within a power of two
+    share one compiled kernel, and an episode's bits do not depend on the size; the queue's
+    horizon is traced."""
+    ws = jaxnav.sample_workspaces(jax.random.key(7), 100, WS_CONFIG)
     cfg = jaxnav.SimConfig(steps=STEPS, save_every=0)
     ctl = jaxnav.TeacherController()
-    whole = jaxnav.evaluate_arrays(ws, ctl, cfg)
-    for n in (B, 17, 33):
+    whole = jaxnav.evaluate_arrays(ws, ctl, cfg)  # 128 rows
+    for n in (40, B, 17, 33):  # 64 rows: the first compiles
         first = jaxnav.Workspace(*(np.asarray(a)[:n] for a in ws))
         with count_compilations() as events:
             part = jaxnav.evaluate_arrays(first, ctl, cfg)
-        assert not events, f"an evaluation of {n} episodes compiled {len(events)} time(s)"
+        assert n == 40 or not events, f"an evaluation of {n} episodes compiled {len(events)} time(s)"
         for k, v in part.items():
             np.testing.assert_array_equal(v, whole[k][:n], err_msg=f"{k} of {n} episodes")
     for steps in (STEPS + 64, STEPS + 5, 7):  # whole blocks, a ragged last block, less than a block

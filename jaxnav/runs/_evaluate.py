@@ -36,6 +36,9 @@ from jaxnav.sim._workspace import Workspace
 CHUNK_SIZE = 131072
 MIN_SLOTS = 1024
 MAX_SLOTS = 16384
+# The fewest rows of a queue's compiled call (`queue_rows`): whole vectors of lanes, and one
+# kernel for every evaluation that small.
+MIN_QUEUE_ROWS = 64
 
 
 def queue_slots(rows: int) -> int:
@@ -323,22 +326,25 @@ def queue_horizon(cfg: SimConfig) -> tuple:
 def queue_rows(rows: int, n_dev: int = 1) -> int:
     """The rows of the compiled call that runs a queue chunk of `rows` episodes.
 
-    A chunk of fewer than `MIN_SLOTS` episodes per device is padded to `MIN_SLOTS`
-    per device, and each of its episodes gets a lane of its own from the start: every
-    evaluation that small runs the same compiled kernel (one per controller type,
-    robot, obstacle slots and static settings, whatever its size), and its lanes fill
-    whole vectors, so that an episode's result does not depend on how many episodes
-    run beside it. The padding repeats the chunk's first episode, the longest (the
-    queue runs longest first): the call lasts as long as the chunk's own episodes do.
+    A chunk of fewer than `MIN_SLOTS` episodes per device, where each episode has a
+    lane of its own from the start, is padded to the next power of two, at least
+    `MIN_QUEUE_ROWS`, per device. Evaluations of sizes within one power of two then run
+    the same compiled kernel, and the lanes fill whole vectors, so that an episode's
+    result does not depend on how many episodes run beside it. The padding repeats
+    the chunk's first episode, the longest (the queue runs longest first): the call
+    lasts as long as the chunk's own episodes do, at the cost of its extra lanes.
 
     Args:
         rows: the chunk's rows (`chunk_rows`), a multiple of `n_dev`.
         n_dev: the devices each chunk is split over.
 
     Returns:
-        `max(rows, MIN_SLOTS * n_dev)`.
+        `rows`, or the padded row count for a chunk under `MIN_SLOTS` episodes per device.
     """
-    return max(int(rows), MIN_SLOTS * int(n_dev))
+    per = int(rows) // int(n_dev)
+    if per >= MIN_SLOTS:
+        return int(rows)
+    return max(MIN_QUEUE_ROWS, 1 << max(0, per - 1).bit_length()) * int(n_dev)
 
 
 def chunk_rows(b: int, chunk_size: int | None = CHUNK_SIZE, options: KernelOptions | None = None) -> int:
