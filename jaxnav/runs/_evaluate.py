@@ -312,15 +312,16 @@ def queue_horizon(cfg: SimConfig) -> tuple:
 
     Evaluations that differ in their horizon alone then share one compiled kernel
     (`cfg.steps` is static: each value would compile its own). The kernel does not
-    read `steps` of the config it is given, a placeholder of 1.
+    read `steps` of the config it is given, a placeholder of 1; `save_every` is 0, as
+    the queue keeps no trajectory.
 
     Args:
         cfg: the concrete `SimConfig` of the run.
 
     Returns:
-        `(cfg with steps=1, int32 scalar cfg.steps)`.
+        `(cfg with steps=1 and save_every=0, int32 scalar cfg.steps)`.
     """
-    return cfg.replace(steps=1), jnp.int32(cfg.steps)
+    return cfg.replace(steps=1, save_every=0), jnp.int32(cfg.steps)
 
 
 def queue_rows(rows: int, n_dev: int = 1) -> int:
