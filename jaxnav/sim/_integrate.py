@@ -670,12 +670,15 @@ def _simulate_refill(
     init = jax.vmap(partial(_episode_init, opts=opts), in_axes=(ws_axes, None, None, None), out_axes=-1)
     step_b = jax.vmap(partial(_episode_step, opts=opts), in_axes=(-1, -1, -1, None, None, None), out_axes=-1)
     finish = jax.vmap(partial(_episode_finish, steps=steps), in_axes=(-1, -1, None), out_axes=0)
-    horizon = cfg.steps if steps is None else steps
-    blk = max(1, int(block)) if steps is not None else max(1, min(int(block), cfg.steps))
     # Episodes start at block boundaries, so only a horizon that is not a multiple of the
     # block can end an episode inside a block: then a block stops at the first lane's
     # horizon instead of running that lane past it (a time-out would idle up to a block).
-    ragged = steps is not None or cfg.steps % blk != 0
+    # A traced horizon may be either, so it takes that path.
+    if steps is None:
+        horizon, blk = cfg.steps, max(1, min(int(block), cfg.steps))
+        ragged = horizon % blk != 0
+    else:
+        horizon, blk, ragged = steps, max(1, int(block)), True
 
     # Every entry's scene and first carry, computed as in `_simulate_chunk`; lanes copy theirs.
     queue = init(wsT, controller, cfg, robot)
@@ -749,8 +752,7 @@ def _simulate_local(
     ws, controller, cfg, robot, steps = args
     if slots is not None:
         return _simulate_refill(ws, controller, cfg, robot, slots=slots, block=block, opts=opts, steps=steps)
-    args = args[:4]
-    flags = flags[:4]
+    args, flags = args[:4], flags[:4]  # the chunked driver's horizon is cfg.steps (`simulate` checks)
     b = ws[0].shape[0]
     k = ws[3].shape[1] + robot.n_artificial
     size = chunk_size(b, k, jnp.dtype(ws[0].dtype).itemsize) if chunk is None else max(1, min(int(chunk), b))
