@@ -170,6 +170,10 @@ def sweep(
     Returns:
         A `SweepResult`; `compilations` counts the new compilations of the
         evaluation kernel during the sweep.
+
+    Raises:
+        JaxnavError: before any configuration runs, for a grid value that makes an
+            invalid controller, `SimConfig` or `WorkspaceConfig` (`check_grid`).
     """
     if out_dir is not None and not isinstance(out_dir, ResultsDir):
         with ResultsDir(out_dir, flag="out_dir") as results:
@@ -188,6 +192,15 @@ def sweep(
         raise JaxnavError(f"controller: {unknown} not among {sorted(controllers)}")
     points = expand_grid(grid)
     n = check_count(n, "n")
+    check_grid(grid, ws_config)
+
+    def sim(p):
+        return cfg.replace(save_every=0, **{k: float(p[k]) for k in SIM_KEYS if k in p})
+
+    # Every configuration's controller and settings are built, and so checked, before any work.
+    ctls = [_controller(controllers, p) for p in points]
+    for p in points:
+        sim(p).validate()
     t0 = time.perf_counter()
 
     # Workspaces per obstacle setting, padded to one K.
@@ -198,16 +211,12 @@ def sweep(
     k_pad = max(max(c.n_obstacles[1], 1) for c in ws_cfgs.values())
     workspaces = {k: pad_obstacles(sample_workspaces(key, n, c, robot=robot), k_pad) for k, c in ws_cfgs.items()}
 
-    def sim(p):
-        return cfg.replace(save_every=0, **{k: float(p[k]) for k in SIM_KEYS if k in p})
-
     if steps is None:
         steps = max(horizon_steps(workspaces[_wkey(ws_config, p)], sim(p), horizon_factor, multiple=64) for p in points)
     out = out_dir.path if out_dir is not None else None  # the chunks and rows of finished configurations
     kernel = evaluation_kernel(options)
     rows, cache0 = [], kernel._cache_size()
-    for i, p in enumerate(points):
-        ctl = _controller(controllers, p)
+    for i, (p, ctl) in enumerate(zip(points, ctls)):
         cfg_i = sim(p).replace(steps=int(steps))
         ws = workspaces[_wkey(ws_config, p)]
         label = ", ".join(f"{k}={v}" for k, v in p.items())
