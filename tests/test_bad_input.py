@@ -673,13 +673,14 @@ def test_traced_vector_eps_max_is_refused():
         jax.jit(lambda e: jaxnav.TeacherController(eps_max=e)(None))(jnp.ones(2))
 
 
-def test_sweep_over_an_eps_max_beyond_pi_half_is_refused():
+def test_sweep_over_an_eps_max_beyond_pi_half_is_refused_before_any_work(capsys):
     c = jaxnav.WorkspaceConfig(n_obstacles=(1, 1))
     with pytest.raises(jaxnav.JaxnavError, match=r"eps_max: need 0 <= eps_max <= pi/2"):
         jaxnav.sweep(
             {"eps_max": [1.0, 3.0]}, {"teacher": jaxnav.TeacherController()}, n=4, key=jax.random.key(0),
-            ws_config=c, steps=64, progress=False,
+            ws_config=c, steps=64, progress=True,
         )  # fmt: skip
+    assert "sweep: [1/2]" not in capsys.readouterr().err  # the valid first value did not run either
 
 
 @pytest.mark.parametrize("command", ["evaluate", "teach"])
