@@ -58,10 +58,10 @@ EVAL = ["evaluate", "--n", "32", "--obstacles", "6:6", "--seed", "3", "--steps",
 SHARED = [*EVAL, "--shares", "2"]
 
 
-@pytest.fixture(scope="module", autouse=True)
+@pytest.fixture(scope="module")
 def distributed_run(tmp_path_factory):
-    """Two `python -m jaxnav evaluate --distributed` processes on localhost, started with
-    the module; `test_shares_equal_two_process_distributed_run` (last) checks them."""
+    """Two `python -m jaxnav evaluate --distributed` processes on localhost, for
+    `test_shares_equal_two_process_distributed_run`."""
     out = tmp_path_factory.mktemp("distributed") / "run"
     coordinator = f"127.0.0.1:{_free_port()}"
     procs = []
@@ -119,6 +119,7 @@ def test_sweep_writes_csv_and_plots_and_reruns_skip_everything(tmp_path, capsys)
         assert list(csv.DictReader(f)) == rows
 
 
+@pytest.mark.slow  # a second CLI sweep; the MLP sweep above runs the same command
 def test_sweep_more_axes_quiet_and_default_heatmap(tmp_path, capsys):
     out = tmp_path / "axes"
     # One radius range, the default: the workspaces (and their sampling kernel) are those of the test above.
@@ -350,6 +351,7 @@ def test_bad_arguments_one_line_exit_2(argv, match, capsys, tmp_path, monkeypatc
 # ----------------------------------------------------------------------------- the distributed run (last)
 
 
+@pytest.mark.slow  # two CLI processes; the in-process shares are checked in test_scaleout.py
 def test_shares_equal_two_process_distributed_run(distributed_run, tmp_path, capsys):
     procs, out = distributed_run
     code, stdout, err = run([*SHARED, "--out", tmp_path / "shares"], capsys)

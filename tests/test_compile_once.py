@@ -72,7 +72,9 @@ def _variants():
     yield "mlp weights", _mlp(1), cfg.replace(v0=4.0)
 
 
-@pytest.mark.parametrize("entry", ["rollout", "evaluate"])
+@pytest.mark.parametrize(
+    "entry", [pytest.param("rollout", marks=pytest.mark.slow), "evaluate"]
+)  # the default run checks evaluate; rollout passes the same parameters as traced leaves
 def test_traced_parameters_and_new_workspaces_do_not_recompile(entry):
     run = {
         "rollout": lambda ws, ctl, cfg: jax.block_until_ready(jaxnav.rollout(ws, ctl, cfg)),

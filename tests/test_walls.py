@@ -65,10 +65,11 @@ WALL_CONTROLLERS = {
     "mlp-relative": _mlp("relative"),
     "mlp-aware": _mlp("aware"),
 }
-# Each pair compiles a kernel of its own. The default run covers the three observation paths
-# (the rules, APF's pushes summed in the reduction, a network's inputs) on the point robot and
-# the arm's walls with the teacher; the other pairs run with `-m slow`.
-DEFAULT_PAIRS = {("point", "teacher"), ("point", "apf"), ("point", "mlp-aware"), ("arm", "teacher")}
+# Each pair compiles a kernel of its own. The default run covers the rules and a network's inputs
+# on the point robot and the arm's walls with the teacher; APF's pushes from the walls, summed in
+# the reduction, are checked against the array sums in test_fastpath.py. The other pairs run
+# with `-m slow`.
+DEFAULT_PAIRS = {("point", "teacher"), ("point", "mlp-aware"), ("arm", "teacher")}
 
 
 @pytest.mark.parametrize(
