@@ -193,14 +193,11 @@ def sweep(
     points = expand_grid(grid)
     n = check_count(n, "n")
     check_grid(grid, ws_config)
-
-    def sim(p):
-        return cfg.replace(save_every=0, **{k: float(p[k]) for k in SIM_KEYS if k in p})
-
     # Every configuration's controller and settings are built, and so checked, before any work.
     ctls = [_controller(controllers, p) for p in points]
-    for p in points:
-        sim(p).validate()
+    sims = [cfg.replace(save_every=0, **{k: float(p[k]) for k in SIM_KEYS if k in p}) for p in points]
+    for c in sims:
+        c.validate()
     t0 = time.perf_counter()
 
     # Workspaces per obstacle setting, padded to one K.
@@ -212,12 +209,14 @@ def sweep(
     workspaces = {k: pad_obstacles(sample_workspaces(key, n, c, robot=robot), k_pad) for k, c in ws_cfgs.items()}
 
     if steps is None:
-        steps = max(horizon_steps(workspaces[_wkey(ws_config, p)], sim(p), horizon_factor, multiple=64) for p in points)
+        steps = max(
+            horizon_steps(workspaces[_wkey(ws_config, p)], c, horizon_factor, multiple=64) for p, c in zip(points, sims)
+        )
     out = out_dir.path if out_dir is not None else None  # the chunks and rows of finished configurations
     kernel = evaluation_kernel(options)
     rows, cache0 = [], kernel._cache_size()
-    for i, (p, ctl) in enumerate(zip(points, ctls)):
-        cfg_i = sim(p).replace(steps=int(steps))
+    for i, (p, ctl, sim) in enumerate(zip(points, ctls, sims)):
+        cfg_i = sim.replace(steps=int(steps))
         ws = workspaces[_wkey(ws_config, p)]
         label = ", ".join(f"{k}={v}" for k, v in p.items())
         row_file = None
