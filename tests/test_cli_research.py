@@ -348,7 +348,7 @@ def test_bad_arguments_one_line_exit_2(argv, match, capsys, tmp_path, monkeypatc
     assert not (tmp_path / "x").exists()
 
 
-# ----------------------------------------------------------------------------- the distributed run (last)
+# ----------------------------------------------------------------------------- the distributed run
 
 
 @pytest.mark.slow  # two CLI processes; the in-process shares are checked in test_scaleout.py
