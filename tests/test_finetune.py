@@ -181,14 +181,42 @@ def test_hard_workspaces_keep_collisions_and_near_misses():
     assert summary.n == 3 and summary.collision_rate == pytest.approx(1 / 3)
 
 
+def test_every_training_batch_is_fresh_draws_then_pool_rows():
+    wcfg = jaxnav.WorkspaceConfig()
+    pool = jaxnav.sample_workspaces(jax.random.key(9), 5, wcfg)
+    key = jax.random.key(0)
+    batches = list(ft._training_batches(key, 8, 3, wcfg, pool=pool, pool_fraction=0.5))
+    assert len(batches) == 3 and all(a.shape[0] == 8 for b in batches for a in b)
+    # The fresh halves are consecutive rows of one sampler draw (4 rows an iteration) ...
+    group = ft.SAMPLE_BLOCK // 4
+    drawn = [np.asarray(a) for a in jaxnav.sample_workspaces(jax.random.fold_in(key, 0), group * 4, wcfg)]
+    pool = [np.asarray(a) for a in pool]
+    pool_key = jax.random.fold_in(key, 2**31 - 1)
+    for it, b in enumerate(batches):
+        rows = ft._pool_batch(tuple(pool), pool_key, it, 4)
+        for j, col in enumerate(b):
+            np.testing.assert_array_equal(col[:4], drawn[j][4 * it : 4 * it + 4])
+            # ... and the other halves go through the pool in passes (`_pool_batch`).
+            np.testing.assert_array_equal(col[4:], rows[j])
+    without = list(ft._training_batches(key, 8, 2, wcfg))
+    np.testing.assert_array_equal(without[1][0], drawn[0][8:16])
+    only = next(iter(ft._training_batches(key, 8, 1, wcfg, pool=tuple(pool), pool_fraction=1.0)))
+    assert set(map(tuple, only[0])) <= set(map(tuple, pool[0]))
+    with pytest.raises(jaxnav.JaxnavError, match="pool_fraction"):
+        ft._training_batches(key, 8, 3, wcfg, pool=tuple(pool), pool_fraction=1.5)
+    with pytest.raises(jaxnav.JaxnavError, match="pool_fraction"):
+        ft.finetune(_mlp(2), key, fc=FC, pool=tuple(pool), pool_fraction=1.5, progress=False)
+
+
+@pytest.mark.slow  # a fine-tuning run; the batches it trains on are checked above
 def test_finetune_with_a_pool_mixes_it_into_every_batch():
     ctl = _mlp(2)
     fc = FC
     pool = jaxnav.sample_workspaces(jax.random.key(9), 5, jaxnav.WorkspaceConfig())
     tuned, hist = ft.finetune(ctl, jax.random.key(0), fc=fc, pool=pool, pool_fraction=0.5, progress=False)
     assert len(hist["loss"]) == 3 and all(np.isfinite(hist["loss"]))
-    with pytest.raises(jaxnav.JaxnavError, match="pool_fraction"):
-        ft.finetune(ctl, jax.random.key(0), fc=fc, pool=pool, pool_fraction=1.5, progress=False)
+    assert jax.tree.structure(tuned) == jax.tree.structure(ctl)
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(tuned.ann1), jax.tree.leaves(ctl.ann1)))
 
 
 def test_a_failed_episode_keeps_paying_its_last_cost():

@@ -324,26 +324,9 @@ def finetune(
         history.update(val_iteration=[], val_success=[], val_collision=[], best_iteration=0)
         start = _validate(controller, val, robot, history, 0, progress)
         best = (start, controller)
-    # The sampler draws whole blocks of SAMPLE_BLOCK workspaces, so one call serves
-    # `group` iterations; drawing per iteration cost a block each time (0.3 s of a
-    # 1.1 s iteration at batch 128).
-    pool = None if pool is None else tuple(np.asarray(a) for a in pool)  # (a Workspace indexes its batch)
-    n_pool = _pool_share(pool, pool_fraction, fc.batch)
-    n_fresh = fc.batch - n_pool
-    pool_key = jax.random.fold_in(key, 2**31 - 1)  # no fold of the sampler's reaches it
-    group = max(1, SAMPLE_BLOCK // max(1, n_fresh))
+    batches = _training_batches(key, fc.batch, fc.iterations, ws_config, robot, pool, pool_fraction)
     t0 = time.perf_counter()
-    for it in range(fc.iterations):
-        if n_fresh and it % group == 0:  # kept on the host: slicing there compiles nothing
-            drawn = sample_workspaces(jax.random.fold_in(key, it // group), group * n_fresh, ws_config, robot=robot)
-            drawn = [np.asarray(a) for a in drawn]
-        parts = []
-        if n_fresh:
-            lo = (it % group) * n_fresh
-            parts.append(tuple(a[lo : lo + n_fresh] for a in drawn))
-        if n_pool:
-            parts.append(_pool_batch(pool, pool_key, it, n_pool))
-        ws = tuple(np.concatenate(cols) for cols in zip(*parts))
+    for it, ws in enumerate(batches):
         controller, state, loss, gnorm = update(controller, state, ws, reference)
         loss, gnorm = float(loss), float(gnorm)
         if not np.isfinite(loss):
@@ -368,6 +351,56 @@ def finetune(
     if best is not None:
         controller = best[1]
     return controller, history
+
+
+def _training_batches(
+    key, batch: int, iterations: int, ws_config: WorkspaceConfig, robot=None, pool=None, pool_fraction=0.5
+):
+    """The workspaces of each fine-tuning iteration, as `finetune` draws them (host arrays).
+
+    Each batch is `batch - n_pool` fresh workspaces followed by `n_pool =
+    round(pool_fraction * batch)` rows of `pool` (none without a pool). The fresh ones
+    come from whole sampler draws: the sampler draws blocks of `SAMPLE_BLOCK`
+    workspaces, so one draw `fold_in(key, i // g)` of `g * n_fresh` serves `g = max(1,
+    SAMPLE_BLOCK // n_fresh)` iterations (drawing per iteration cost a block each time,
+    0.3 s of a 1.1 s iteration at batch 128). The pool goes round in passes, each in its
+    own random order from a key that no fold of the sampler's reaches.
+
+    Args:
+        key: the training key of `finetune`.
+        batch: workspaces per iteration.
+        iterations: the number of batches.
+        ws_config: how fresh workspaces are drawn.
+        robot: None (point mass) or `RPArm`, for the sampler.
+        pool: optional `Workspace` (or its six arrays) of chosen training cases.
+        pool_fraction: share of each batch taken from `pool`, in `[0, 1]`.
+
+    Returns:
+        An iterator over `iterations` tuples of the six workspace arrays, `[batch, ...]` each.
+
+    Raises:
+        JaxnavError: for a `pool_fraction` outside `[0, 1]` or an empty pool, before
+            any draw.
+    """
+    pool = None if pool is None else tuple(np.asarray(a) for a in pool)  # (a Workspace indexes its batch)
+    n_pool = _pool_share(pool, pool_fraction, batch)
+    return _batches(key, batch - n_pool, n_pool, iterations, ws_config, robot, pool)
+
+
+def _batches(key, n_fresh: int, n_pool: int, iterations: int, ws_config, robot, pool):
+    pool_key = jax.random.fold_in(key, 2**31 - 1)
+    group = max(1, SAMPLE_BLOCK // max(1, n_fresh))
+    for it in range(iterations):
+        if n_fresh and it % group == 0:  # kept on the host: slicing there compiles nothing
+            drawn = sample_workspaces(jax.random.fold_in(key, it // group), group * n_fresh, ws_config, robot=robot)
+            drawn = [np.asarray(a) for a in drawn]
+        parts = []
+        if n_fresh:
+            lo = (it % group) * n_fresh
+            parts.append(tuple(a[lo : lo + n_fresh] for a in drawn))
+        if n_pool:
+            parts.append(_pool_batch(pool, pool_key, it, n_pool))
+        yield tuple(np.concatenate(cols) for cols in zip(*parts))
 
 
 def _pool_share(pool, fraction: float, batch: int) -> int:
