@@ -101,6 +101,21 @@ def test_every_switch_gives_the_same_statuses_and_the_exact_ones_the_same_bits()
                 np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-5, err_msg=f"{field}: {f}")
 
 
+@pytest.mark.slow  # two rollout compilations of a deeper network
+def test_a_two_hidden_layer_mlp_rolls_out_the_same_with_and_without_the_scalariser():
+    from jaxnav.learn._mlp import MLPController
+    from jaxnav.learn._nn import init_mlp, make_net
+
+    k1, k2 = jax.random.split(jax.random.key(7))
+    ctl = MLPController(make_net(init_mlp(k1, (3, 12, 12, 1))), make_net(init_mlp(k2, (3, 12, 12, 1))))
+    ws = _ws(64, seed=4)
+    ref = jaxnav.rollout(ws, ctl, CFG, options=KernelOptions(scalarize=False))
+    out = jaxnav.rollout(ws, ctl, CFG)
+    np.testing.assert_array_equal(np.asarray(out.status), np.asarray(ref.status))
+    for f in ("positions", "eps", "time", "path_length", "min_clearance", "final_distance"):
+        np.testing.assert_allclose(np.asarray(getattr(out, f)), np.asarray(getattr(ref, f)), rtol=2e-5, atol=2e-5)
+
+
 def test_options_are_static_the_defaults_share_one_compilation():
     ws = _ws(8, seed=2)
     ctl = jaxnav.TeacherController()

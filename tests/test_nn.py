@@ -100,3 +100,18 @@ def test_scaling():
     xi = jnp.asarray(x[:3], jnp.float32)
     np.testing.assert_allclose(net_apply(net, xi), mlp_apply(net.layers, (xi - off) / sc), rtol=1e-6)
     assert net.sizes == (3, 4, 1)
+
+
+@pytest.mark.parametrize("shape", [(3, 32), (10, 1), (10, 10), (16, 16), (17, 17), (32, 32)])
+def test_dense_of_one_vector_is_the_matrix_product(shape):
+    """Every way `dense` writes a layer for one input vector (unrolled, summed, row by row)."""
+    from jaxnav.learn._nn import dense
+
+    k1, k2, k3 = jax.random.split(jax.random.key(shape[0] * 100 + shape[1]), 3)
+    x = jax.random.normal(k1, shape[:1])
+    w, b = jax.random.normal(k2, shape), jax.random.normal(k3, shape[1:])
+    want = np.asarray(x, np.float64) @ np.asarray(w, np.float64) + np.asarray(b, np.float64)
+    np.testing.assert_allclose(np.asarray(dense(x, w, b)), want, rtol=2e-5, atol=2e-5)
+    np.testing.assert_allclose(
+        np.asarray(jax.vmap(dense, (0, None, None))(x[None], w, b))[0], want, rtol=2e-5, atol=2e-5
+    )

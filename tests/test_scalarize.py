@@ -66,3 +66,21 @@ def test_derivatives_are_the_original_functions():
     batched = jax.jit(jax.vmap(jax.grad(f, argnums=1), in_axes=(0, None, None, None)))(xs, *args[1:])
     plain = jax.vmap(jax.grad(_net, argnums=1), in_axes=(0, None, None, None))(xs, *args[1:])
     np.testing.assert_allclose(np.asarray(batched), np.asarray(plain), rtol=1e-5, atol=1e-6)
+
+
+def test_a_two_hidden_layer_network_splits_into_scalar_operations():
+    """`dense` writes a small hidden-to-hidden layer row by row, so the scalariser splits it whole."""
+    from jaxnav.learn._nn import ROW_SPLIT_MAX, init_mlp, make_net, net_apply_fast
+
+    net = make_net(init_mlp(jax.random.key(3), (3, 10, 10, 1), bias_init=0.1))
+    x = jnp.array([0.4, -0.7, 1.3], jnp.float32)
+    f = scalarized(lambda v: net_apply_fast(net, v))
+    want = jax.jit(lambda v: net_apply_fast(net, v))(x)
+    np.testing.assert_allclose(np.asarray(jax.jit(f)(x)), np.asarray(want), rtol=1e-6, atol=1e-7)
+    arithmetic = [e for e in _split_eqns(jax.make_jaxpr(f)(x)) if e.primitive.name in ("mul", "add", "reduce_sum")]
+    assert len(arithmetic) >= 10 * 10 and all(e.outvars[0].aval.ndim == 0 for e in arithmetic)
+    # A matrix beyond ROW_SPLIT_MAX entries stays one array product.
+    wide = make_net(init_mlp(jax.random.key(3), (3, 17, 17, 1)))
+    assert 17 * 17 > ROW_SPLIT_MAX
+    eqns = list(_split_eqns(jax.make_jaxpr(scalarized(lambda v: net_apply_fast(wide, v)))(x)))
+    assert any(e.primitive.name == "mul" and e.outvars[0].aval.shape == (17, 17) for e in eqns)

@@ -30,6 +30,7 @@ import numpy as np
 from jaxnav._checks import check_count, check_dtype
 from jaxnav._errors import JaxnavError
 from jaxnav._fast import fastmath as fastmath
+from jaxnav._fast.scalarize import SMALL
 
 Params = list  # list[tuple[jax.Array, jax.Array]]: weights [n_in, n_out], biases [n_out]
 
@@ -184,6 +185,10 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], *, dtype=None, bias_init: flo
     return params
 
 
+# The largest hidden-to-hidden weight matrix `dense` writes row by row for one input vector.
+ROW_SPLIT_MAX = 4 * SMALL
+
+
 def dense(x, w, b):
     """`x @ w + b` for `x: [..., n_in]`.
 
@@ -192,6 +197,14 @@ def dense(x, w, b):
     (one vector per episode) XLA then fuses the layer with its activation into one
     loop, where a `[B, 3] x [3, m]` matrix product is not fused. On a 2-core CPU
     this made rollouts with a width-64 controller about three times faster.
+
+    A larger fan-in is one product and sum over `[n_in, m]`, which the scalariser
+    splits into scalars when it has at most `SMALL` entries (an output layer). A
+    hidden-to-hidden matrix of more entries, up to `ROW_SPLIT_MAX`, is summed row by
+    row instead, each row `[m]` small enough to split: left whole, it stays an array
+    operation inside the fused loop, and two-hidden-layer networks of width 10-16
+    ran 2.6-3.5x slower (`docs/performance.md`). Larger matrices stay whole, since
+    the split layer's compilation grows with its `n_in * m` scalar products.
     """
     if x.ndim != 1:
         return x @ w + b
@@ -200,6 +213,11 @@ def dense(x, w, b):
         for i in range(x.shape[0]):
             z = z + x[i] * w[i]
         return z
+    if SMALL < w.size <= ROW_SPLIT_MAX:
+        z = x[0] * w[0]
+        for i in range(1, x.shape[0]):
+            z = z + x[i] * w[i]
+        return z + b
     return jnp.sum(x[:, None] * w, axis=0) + b
 
 
