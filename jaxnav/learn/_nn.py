@@ -185,7 +185,7 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], *, dtype=None, bias_init: flo
     return params
 
 
-# The largest hidden-to-hidden weight matrix `dense` writes row by row for one input vector.
+# The largest weight matrix `dense` writes row by row for one input vector.
 ROW_SPLIT_MAX = 4 * SMALL
 
 
@@ -199,12 +199,14 @@ def dense(x, w, b):
     this made rollouts with a width-64 controller about three times faster.
 
     A larger fan-in is one product and sum over `[n_in, m]`, which the scalariser
-    splits into scalars when it has at most `SMALL` entries (an output layer). A
-    hidden-to-hidden matrix of more entries, up to `ROW_SPLIT_MAX`, is summed row by
-    row instead, each row `[m]` small enough to split: left whole, it stays an array
-    operation inside the fused loop, and two-hidden-layer networks of width 10-16
-    ran 2.6-3.5x slower (`docs/performance.md`). Larger matrices stay whole, since
-    the split layer's compilation grows with its `n_in * m` scalar products.
+    splits into scalars when it has at most `SMALL` entries (the output layer of a
+    network up to 64 wide). A matrix of more entries, up to `ROW_SPLIT_MAX` (a
+    hidden-to-hidden layer, or a wider network's output layer), is summed row by row
+    instead, each row small enough to split: left whole, it stays an array operation
+    inside the fused loop, which ran two-hidden-layer networks of width 10-16
+    2.6-4.0x slower and a one-layer width-100 network 7x slower
+    (`docs/performance.md`). Larger matrices stay whole, since the split layer's
+    compilation grows with its `n_in * m` scalar products.
     """
     if x.ndim != 1:
         return x @ w + b
