@@ -362,9 +362,9 @@ def _training_batches(
     round(pool_fraction * batch)` rows of `pool` (none without a pool). The fresh ones
     come from whole sampler draws: the sampler draws blocks of `SAMPLE_BLOCK`
     workspaces, so one draw `fold_in(key, i // g)` of `g * n_fresh` serves `g = max(1,
-    SAMPLE_BLOCK // n_fresh)` iterations (drawing per iteration cost a block each time,
-    0.3 s of a 1.1 s iteration at batch 128). The pool goes round in passes, each in its
-    own random order from a key that no fold of the sampler's reaches.
+    SAMPLE_BLOCK // n_fresh)` iterations (a draw per iteration would pay for a whole
+    block each time). The pool goes round in passes, each in its own random order from
+    a key that no fold of the sampler's reaches.
 
     Args:
         key: the training key of `finetune`.

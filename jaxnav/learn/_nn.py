@@ -192,34 +192,25 @@ ROW_SPLIT_MAX = 4 * SMALL
 def dense(x, w, b):
     """`x @ w + b` for `x: [..., n_in]`.
 
-    For one input vector (`x.ndim == 1`, the controller's case) it is written as
-    elementwise products and sums, unrolled over a small fan-in: under `vmap`
-    (one vector per episode) XLA then fuses the layer with its activation into one
-    loop, where a `[B, 3] x [3, m]` matrix product is not fused. On a 2-core CPU
-    this made rollouts with a width-64 controller about three times faster.
-
-    A larger fan-in is one product and sum over `[n_in, m]`, which the scalariser
-    splits into scalars when it has at most `SMALL` entries (the output layer of a
-    network up to 64 wide). A matrix of more entries, up to `ROW_SPLIT_MAX` (a
-    hidden-to-hidden layer, or a wider network's output layer), is summed row by row
-    instead, each row small enough to split: left whole, it stays an array operation
-    inside the fused loop, which ran two-hidden-layer networks of width 10-16
-    2.6-4.0x slower and a one-layer width-100 network 7x slower
-    (`docs/performance.md`). Larger matrices stay whole, since the split layer's
-    compilation grows with its `n_in * m` scalar products.
+    For one input vector (`x.ndim == 1`, the controller's case) a small layer is
+    written as elementwise products and sums, unrolled over its fan-in, so that under
+    `vmap` (one vector per episode) XLA fuses it with its activation into one loop,
+    where a `[B, n_in] x [n_in, m]` matrix product is not fused. That is a fan-in of
+    at most 8, or a matrix of more than `SMALL` and at most `ROW_SPLIT_MAX` entries (a
+    hidden-to-hidden layer, or the output layer of a network wider than 64), whose
+    rows the scalariser splits while it leaves the whole matrix an array operation.
+    Other layers are one product and sum over `[n_in, m]`: the scalariser splits it
+    when it has at most `SMALL` entries, and larger matrices stay whole, since a split
+    layer's compilation grows with its `n_in * m` scalar products
+    (`docs/performance.md` has the speeds).
     """
     if x.ndim != 1:
         return x @ w + b
-    if x.shape[0] <= 8:
+    if x.shape[0] <= 8 or SMALL < w.size <= ROW_SPLIT_MAX:
         z = b
         for i in range(x.shape[0]):
             z = z + x[i] * w[i]
         return z
-    if SMALL < w.size <= ROW_SPLIT_MAX:
-        z = x[0] * w[0]
-        for i in range(1, x.shape[0]):
-            z = z + x[i] * w[i]
-        return z + b
     return jnp.sum(x[:, None] * w, axis=0) + b
 
 
